@@ -1,0 +1,4 @@
+"""placeholder, replaced below"""
+def run(*a, **k):
+    raise NotImplementedError
+class RunResult: ...

@@ -1,0 +1,175 @@
+"""Common machinery of the learned-transport filters (paper §III-A and §IV-A).
+
+From the pairs ``(Y^i, X^i)`` and a fresh permutation ``X̄`` a filter learns a triangular
+transport from ``P_Y ⊗ P_X`` to ``P_{Y,X}`` and pushes each forecast particle through
+``T(y_obs, .)``. This class does what every such filter shares:
+
+* standardises ``x`` and ``y`` with the ensemble mean and standard deviation of each analysis
+  step, so networks see unit-scale inputs on every model;
+* runs the two training regimes: ``spinup_iters`` from scratch at the first analysis step, and
+  ``online_iters`` warm-started from the previous step's weights later on (``online_iters = 0``
+  freezes the spin-up network); budget levels 0, 1, 4, 16 map to ``online_iters`` through
+  ``online_iters_per_level``;
+* seeds network initialisation and every mini-batch draw from ``seed``, and times training and
+  transport separately (with CUDA synchronisation) into ``self.info``.
+
+A subclass implements :meth:`build` (make networks for given dimensions), :meth:`fit` (train for
+a number of iterations on standardised tensors) and :meth:`transport` (standardised forecast
+particles at ``y_obs`` -> standardised analysis particles), and nothing else.
+"""
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from ..nn.train import OptimConfig
+from ..params import Params, param
+from .base import Filter, NonFiniteError
+
+__all__ = ["LearnedFilter", "TrainingParams", "Standardizer", "BUDGET_LEVELS"]
+
+BUDGET_LEVELS = (0, 1, 4, 16)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainingParams(Params):
+    """Training settings shared by every learned filter (extend with architecture fields)."""
+
+    spinup_iters: int = param(2000, lo=0, hi=10**7, doc="optimizer iterations at the first analysis step")
+    online_iters: int = param(64, lo=0, hi=10**7, doc="optimizer iterations at each later step (warm start)")
+    lr: float = param(1e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate")
+    online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate")
+    batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
+    weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay")
+    online_weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay online")
+    warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of iterations of linear LR warm-up")
+    grad_clip: float = param(1.0, lo=0.0, hi=1e6, doc="gradient-norm clip (0 = off)")
+    schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
+
+    def optim(self, spinup: bool) -> OptimConfig:
+        """Optimiser settings of the spin-up (``True``) or online (``False``) regime."""
+        if spinup:
+            return OptimConfig(lr=self.lr, weight_decay=self.weight_decay, warmup_frac=self.warmup_frac,
+                               grad_clip=self.grad_clip, schedule=self.schedule)
+        return OptimConfig(lr=self.online_lr, weight_decay=self.online_weight_decay, warmup_frac=0.0,
+                           grad_clip=self.grad_clip, schedule="constant")
+
+
+class Standardizer:
+    """Per-coordinate affine standardisation of x and y by ensemble statistics."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray) -> None:
+        self.mx, self.sx = x.mean(axis=0), _safe_std(x)
+        self.my, self.sy = y.mean(axis=0), _safe_std(y)
+
+    def x(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.mx) / self.sx
+
+    def y(self, y: np.ndarray) -> np.ndarray:
+        return (y - self.my) / self.sy
+
+    def x_inverse(self, z: np.ndarray) -> np.ndarray:
+        return self.mx + self.sx * z
+
+
+def _safe_std(a: np.ndarray) -> np.ndarray:
+    s = a.std(axis=0)
+    scale = max(float(np.max(s)), 1.0)
+    return np.where(s > 1e-12 * scale, s, 1.0)
+
+
+class LearnedFilter(Filter):
+    """Base class of OTF, KRF, FMF, SIF and SBF (see the module docstring)."""
+
+    online_iters_per_level: ClassVar[int] = 16
+    stochastic: ClassVar[bool] = False
+
+    def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
+                 budget: int | None = None, **overrides: Any) -> None:
+        if budget is not None:
+            if budget not in BUDGET_LEVELS and not (isinstance(budget, int) and budget >= 0):
+                raise ValueError(f"{self.name}: budget level must be a non-negative integer "
+                                 f"(paper levels {BUDGET_LEVELS}), got {budget!r}")
+            overrides.setdefault("online_iters", self.online_iters_per_level * int(budget))
+        super().__init__(device=device, seed=seed, params=params, **overrides)
+
+    # -- shared driver --------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self.built = False
+        self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
+        self.dims: tuple[int, int] | None = None
+
+    def tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.device)
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        n, m = x.shape[1], y.shape[1]
+        if self.dims is not None and self.dims != (n, m):
+            raise ValueError(f"{self.name}: dimensions changed from {self.dims} to {(n, m)}; call reset()")
+        std = Standardizer(x, y)
+        xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
+        spinup = not self.built
+        if spinup:
+            with torch.random.fork_rng(devices=[self.device] if self.device.startswith("cuda") else []):
+                torch.manual_seed(self.seed)
+                self.build(n, m)
+            self.built, self.dims = True, (n, m)
+        p = self.params
+        iters = p.spinup_iters if spinup else p.online_iters
+        self._sync()
+        t0 = time.perf_counter()
+        log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
+        self._sync()
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            xa = self.transport(xs, ys, yo)
+        self._sync()
+        t2 = time.perf_counter()
+        out = xa.detach().cpu().double().numpy()
+        if not np.all(np.isfinite(out)):
+            raise NonFiniteError(f"{self.name}: transport produced NaN/inf at analysis step {self.step}")
+        self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
+                     "transport_seconds": t2 - t1, **log}
+        return std.x_inverse(out)
+
+    def _sync(self) -> None:
+        if self.device.startswith("cuda"):
+            torch.cuda.synchronize(self.device)
+
+    # -- helpers for subclasses -----------------------------------------------------------------
+    def batch_indices(self, n: int, size: int) -> torch.Tensor:
+        """``size`` (capped at n) distinct random indices in [0, n) from the filter's generator."""
+        size = min(size, n)
+        return torch.randperm(n, generator=self.gen, device=self.device)[:size]
+
+    def independent_pairs(self, x: torch.Tensor, y: torch.Tensor, size: int):
+        """A mini-batch ``(x_joint, y, x_bar)``: joint pairs and an independent source draw.
+
+        ``x_bar`` is drawn with fresh indices, independently of the joint pair's index, so it is
+        never paired with its own observation (that would break the conditioning, notes §0).
+        """
+        n = x.shape[0]
+        i = self.batch_indices(n, size)
+        shift = torch.randint(1, n, (len(i),), generator=self.gen, device=self.device)
+        return x[i], y[i], x[(i + shift) % n]  # j != i, uniform over the other particles
+
+    def where(self) -> str:
+        return f"filter {self.name!r}"
+
+    # -- the three abstract pieces --------------------------------------------------------------
+    @abc.abstractmethod
+    def build(self, dim_x: int, dim_y: int) -> None:
+        """Create networks for these dimensions (called once, under the filter's seed)."""
+
+    @abc.abstractmethod
+    def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict | None:
+        """Train for ``iters`` iterations on standardised pairs ``(x, y)``; return diagnostics."""
+
+    @abc.abstractmethod
+    def transport(self, x: torch.Tensor, y: torch.Tensor, y_obs: torch.Tensor) -> torch.Tensor:
+        """Standardised forecast ``x`` (with own simulated ``y``) at ``y_obs`` (1, m) -> analysis."""

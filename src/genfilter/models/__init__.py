@@ -1,0 +1,42 @@
+"""State-space models and their registry: ``gf.models.make(name, **params)``.
+
+Adding a model: subclass :class:`StateSpaceModel` (or call :func:`from_functions`) and, to make
+it reachable by name from the CLI, ``register("my-model", factory)``.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from .base import FunctionModel, StateSpaceModel, from_functions, standard_normal
+from .linear_gaussian import LinearGaussian
+from .lorenz63 import Lorenz63, lorenz63, lorenz63_euler
+from .quadratic import Quadratic
+
+__all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "make", "register",
+           "available", "Quadratic", "Lorenz63", "LinearGaussian"]
+
+_REGISTRY: dict[str, Callable[..., StateSpaceModel]] = {
+    "quadratic": Quadratic,
+    "lorenz63": lorenz63,
+    "lorenz63-euler": lorenz63_euler,
+    "linear-gaussian": LinearGaussian,
+}
+
+
+def register(name: str, factory: Callable[..., StateSpaceModel]) -> None:
+    """Make ``factory(**params)`` reachable as ``make(name, **params)``."""
+    _REGISTRY[name] = factory
+
+
+def available() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **params) -> StateSpaceModel:
+    """Build a registered model; an unknown name or parameter raises ``ValueError``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown model {name!r}; available: {', '.join(available())}")
+    try:
+        return _REGISTRY[name](**params)
+    except TypeError as exc:  # unknown keyword
+        raise ValueError(f"model {name!r}: {exc}") from None

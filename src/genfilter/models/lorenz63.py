@@ -1,0 +1,95 @@
+"""Lorenz-63 with only the third component observed (paper §IV-E).
+
+Two set-ups: ``lorenz63`` (the paper's code: one analysis interval = 10 RK4 substeps of 0.01,
+50 analysis steps, truth ``x_0 ~ N(0, 100 I)``) and ``lorenz63-euler`` (al-jarrah2025error: one
+explicit Euler step of 0.01 per observation, 499 analysis steps, truth ``x_0 = 5 + N(0, I)``).
+Both: forecast noise ``N(0, 0.1 I)`` once per interval, noiseless truth, ``y = x_3 + sqrt(10) W``,
+ensemble ``X_0 ~ N(0, 100 I)``. The posterior is bimodal in (x_1, x_2) by the sign symmetry.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .base import standard_normal
+from .gaussian import AdditiveGaussianObservation
+
+
+def lorenz_rhs(x: np.ndarray, sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0) -> np.ndarray:
+    """The Lorenz-63 vector field for each row of ``x`` (N, 3)."""
+    x1, x2, x3 = x[:, 0], x[:, 1], x[:, 2]
+    return np.stack([sigma * (x2 - x1), x1 * (rho - x3) - x2, x1 * x2 - beta * x3], axis=1)
+
+
+def rk4_step(x: np.ndarray, dt: float, **kw) -> np.ndarray:
+    k1 = lorenz_rhs(x, **kw)
+    k2 = lorenz_rhs(x + 0.5 * dt * k1, **kw)
+    k3 = lorenz_rhs(x + 0.5 * dt * k2, **kw)
+    k4 = lorenz_rhs(x + dt * k3, **kw)
+    return x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class Lorenz63(AdditiveGaussianObservation):
+    name = "lorenz63"
+    reference_method = "sir"
+
+    def __init__(self, *, scheme: str = "rk4", substeps: int = 10, dt: float = 0.01,
+                 sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0,
+                 state_std: float = math.sqrt(10) / 10, obs_std: float = math.sqrt(10),
+                 initial_std: float = 10.0, truth_initial: str = "prior", n_steps: int = 50) -> None:
+        if scheme not in ("rk4", "euler"):
+            raise ValueError(f"lorenz63: scheme must be 'rk4' or 'euler', got {scheme!r}")
+        if truth_initial not in ("prior", "five"):
+            raise ValueError(f"lorenz63: truth_initial must be 'prior' or 'five', got {truth_initial!r}")
+        if int(substeps) < 1 or not dt > 0:
+            raise ValueError("lorenz63: substeps must be >= 1 and dt > 0")
+        self.dim_x, self.dim_y = 3, 1
+        self.scheme, self.substeps, self.dt = scheme, int(substeps), float(dt)
+        self.params = dict(sigma=float(sigma), rho=float(rho), beta=float(beta))
+        self.state_std, self.obs_std, self.initial_std = float(state_std), float(obs_std), float(initial_std)
+        self.truth_initial, self.n_steps = truth_initial, int(n_steps)
+        if scheme == "euler":
+            self.name = "lorenz63-euler"
+
+    def propagate(self, x: np.ndarray) -> np.ndarray:
+        """The deterministic flow over one analysis interval."""
+        x = np.asarray(x, dtype=float)
+        for _ in range(self.substeps):
+            x = rk4_step(x, self.dt, **self.params) if self.scheme == "rk4" else \
+                x + self.dt * lorenz_rhs(x, **self.params)
+        return x
+
+    def sample_initial(self, n, rng):
+        return self.initial_std * standard_normal(rng, (n, 3))
+
+    def sample_truth_initial(self, rng):
+        if self.truth_initial == "five":
+            return 5.0 + standard_normal(rng, (3,))
+        return self.initial_std * standard_normal(rng, (3,))
+
+    def transition(self, x, rng):
+        fx = self.propagate(x)
+        return fx + self.state_std * standard_normal(rng, fx.shape)
+
+    def transition_truth(self, x, rng):
+        return self.propagate(x)
+
+    def h(self, x):
+        return np.asarray(x)[:, 2:3]
+
+    def config(self):
+        return {"name": self.name, "scheme": self.scheme, "substeps": self.substeps, "dt": self.dt,
+                **self.params, "state_std": self.state_std, "obs_std": self.obs_std,
+                "initial_std": self.initial_std, "truth_initial": self.truth_initial, "n_steps": self.n_steps}
+
+
+def lorenz63(**kw) -> Lorenz63:
+    """The paper code's set-up: 10 RK4 substeps of 0.01 per interval, 50 analysis steps."""
+    return Lorenz63(**kw)
+
+
+def lorenz63_euler(**kw) -> Lorenz63:
+    """al-jarrah2025error: one Euler step of 0.01 per observation, 499 analyses, truth 5 + N(0, I)."""
+    kw = {"scheme": "euler", "substeps": 1, "truth_initial": "five", "n_steps": 499, **kw}
+    return Lorenz63(**kw)

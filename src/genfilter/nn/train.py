@@ -1,0 +1,97 @@
+"""The training loop shared by the learned filters: AdamW, cosine schedule with linear warm-up,
+gradient clipping, optional EMA weights and loud failure on a non-finite loss."""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+import torch
+from torch import nn
+
+from ..filters.base import NonFiniteError
+
+__all__ = ["OptimConfig", "EMA", "make_optimizer", "make_schedule", "check_finite", "fit"]
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimiser settings of one training phase (spin-up or online)."""
+
+    lr: float
+    weight_decay: float = 0.0
+    warmup_frac: float = 0.0
+    grad_clip: float = 0.0        # 0 disables clipping
+    schedule: str = "cosine"      # "cosine" (to lr * min_lr_frac) or "constant"
+    min_lr_frac: float = 1e-2
+
+
+def make_optimizer(params: Iterable[nn.Parameter], cfg: OptimConfig) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(list(params), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+
+def make_schedule(opt: torch.optim.Optimizer, iters: int, cfg: OptimConfig) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over ``warmup_frac * iters`` then cosine decay (or constant)."""
+    warm = int(round(cfg.warmup_frac * iters))
+
+    def factor(k: int) -> float:
+        if k < warm:
+            return (k + 1) / warm
+        if cfg.schedule == "constant" or iters <= warm:
+            return 1.0
+        prog = min(1.0, (k - warm) / max(1, iters - warm))
+        return cfg.min_lr_frac + (1 - cfg.min_lr_frac) * 0.5 * (1 + math.cos(math.pi * prog))
+
+    return torch.optim.lr_scheduler.LambdaLR(opt, factor)
+
+
+def check_finite(loss: torch.Tensor, where: str, step: int, it: int) -> None:
+    """Raise :class:`NonFiniteError` naming the filter, analysis step and iteration."""
+    if not torch.isfinite(loss).all():
+        raise NonFiniteError(f"{where}: non-finite training loss at analysis step {step}, iteration {it}; "
+                             "lower the learning rate or enable grad_clip")
+
+
+class EMA:
+    """Exponential moving average of a module's parameters (a frozen copy used for sampling)."""
+
+    def __init__(self, module: nn.Module, decay: float) -> None:
+        self.decay = decay
+        self.module = copy.deepcopy(module).requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, module: nn.Module) -> None:
+        for pe, p in zip(self.module.parameters(), module.parameters()):
+            pe.lerp_(p, 1.0 - self.decay)
+        for be, b in zip(self.module.buffers(), module.buffers()):
+            be.copy_(b)
+
+
+def fit(module: nn.Module, loss_fn: Callable[[int], torch.Tensor], iters: int, cfg: OptimConfig, *,
+        where: str, step: int, ema: EMA | None = None) -> list[float]:
+    """Minimise ``loss_fn(k)`` (a fresh mini-batch loss at iteration k) for ``iters`` iterations.
+
+    A new optimiser is made for each call (each analysis step), as warm-started online training
+    uses other settings than the spin-up. Returns the loss history.
+    """
+    if iters <= 0:
+        return []
+    params = [p for p in module.parameters() if p.requires_grad]
+    opt = make_optimizer(params, cfg)
+    sched = make_schedule(opt, iters, cfg)
+    losses = torch.empty(iters)
+    for k in range(iters):
+        loss = loss_fn(k)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        opt.step()
+        sched.step()
+        if ema is not None:
+            ema.update(module)
+        losses[k] = loss.detach()
+        if (k & 63) == 63 or k == iters - 1:  # check in blocks: avoids a device sync every iteration
+            check_finite(losses[max(0, k - 63):k + 1], where, step, k)
+    return losses.tolist()

@@ -1,0 +1,124 @@
+"""Validated, keyword-only hyper-parameter records.
+
+Every filter declares its hyper-parameters as a frozen dataclass deriving from :class:`Params`,
+each field made with :func:`param`, which records the allowed range or choices. Construction
+validates every value, so a bad override fails at ``gf.filters.make`` with a ``ValueError`` that
+names the parameter and what is allowed, never deep inside training.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping, Sequence
+
+__all__ = ["Params", "param", "parse_value"]
+
+
+def param(default: Any, *, lo: float | None = None, hi: float | None = None,
+          choices: Sequence[Any] | None = None, doc: str = "") -> Any:
+    """A dataclass field with its validation rule: numeric range ``[lo, hi]`` or ``choices``."""
+    return dataclasses.field(default=default,
+                             metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc})
+
+
+def _allowed(f: dataclasses.Field) -> str:
+    md = f.metadata
+    if md.get("choices") is not None:
+        return "one of " + ", ".join(repr(c) for c in md["choices"])
+    lo, hi = md.get("lo"), md.get("hi")
+    kind = "an integer" if isinstance(f.default, bool) is False and isinstance(f.default, int) else "a number"
+    if isinstance(f.default, bool):
+        return "true or false"
+    if lo is not None and hi is not None:
+        return f"{kind} in [{lo}, {hi}]"
+    if lo is not None:
+        return f"{kind} >= {lo}"
+    if hi is not None:
+        return f"{kind} <= {hi}"
+    return kind
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Params:
+    """Base of every hyper-parameter record; validates all fields after construction."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            object.__setattr__(self, f.name, self._check(f, value))
+
+    @classmethod
+    def _check(cls, f: dataclasses.Field, value: Any) -> Any:
+        md, default = f.metadata, f.default
+        bad = ValueError(f"{cls._owner()}: parameter {f.name!r} = {value!r} is invalid; "
+                         f"allowed: {_allowed(f)}")
+        if md.get("choices") is not None:
+            if value not in md["choices"]:
+                raise bad
+            return value
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise bad
+            return value
+        if isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+                raise bad
+            value = int(value)
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise bad
+            value = float(value)
+        lo, hi = md.get("lo"), md.get("hi")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise bad
+        return value
+
+    @classmethod
+    def _owner(cls) -> str:
+        return getattr(cls, "owner", cls.__name__)
+
+    @classmethod
+    def from_overrides(cls, overrides: Mapping[str, Any], base: "Params | None" = None) -> "Params":
+        """Build from ``base`` (or the defaults) with ``overrides``; unknown names raise ``ValueError``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"{cls._owner()}: unknown parameter(s) {', '.join(map(repr, unknown))}; "
+                             f"known: {', '.join(sorted(names))}")
+        start = dataclasses.asdict(base) if base is not None else {}
+        start.update(overrides)
+        return cls(**start)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> "Params":
+        return type(self).from_overrides(changes, base=self)
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, Any, str, str]]:
+        """(name, default, allowed, doc) for every parameter: used by ``genfilter`` help output."""
+        return [(f.name, f.default, _allowed(f), f.metadata.get("doc", ""))
+                for f in dataclasses.fields(cls)]
+
+
+def parse_value(cls: type[Params], name: str, text: str) -> Any:
+    """Convert the string ``text`` (from ``--set name=text``) to the type of ``cls.name``."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if name not in fields:
+        raise ValueError(f"{cls._owner()}: unknown parameter {name!r}; known: {', '.join(sorted(fields))}")
+    default = fields[name].default
+    try:
+        if isinstance(default, bool):
+            low = text.strip().lower()
+            if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                raise ValueError
+            return low in ("1", "true", "yes", "on")
+        if isinstance(default, int):
+            return int(float(text)) if float(text) == int(float(text)) else float(text)
+        if isinstance(default, float):
+            return float(text)
+    except ValueError:
+        raise ValueError(f"{cls._owner()}: parameter {name!r}: cannot read {text!r} as "
+                         f"{type(default).__name__}") from None
+    return text

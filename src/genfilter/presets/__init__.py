@@ -1,0 +1,49 @@
+"""Shipped and tuned hyper-parameter presets.
+
+A preset is a JSON file ``{"filters": {name: {"params": {...}, "expected": {...}, "source": "..."}}}``.
+``default.json`` ships with the package; tuning (``genfilter tune``) writes new files. ``preset``
+may be a shipped name (``"default"``) or a path to a JSON file. ``expected`` records the scores a
+preset reached when it was made (DAPPER's habit), so a user can see what to expect.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+
+__all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry"]
+
+
+def preset_path(preset: str) -> Path:
+    p = Path(preset)
+    if p.suffix == ".json" or p.exists():
+        return p
+    return HERE / f"{preset}.json"
+
+
+def read_preset(preset: str) -> dict[str, Any]:
+    path = preset_path(preset)
+    if not path.exists():
+        shipped = sorted(q.stem for q in HERE.glob("*.json"))
+        raise ValueError(f"unknown preset {preset!r}; shipped: {', '.join(shipped) or 'none'}, or give a JSON path")
+    return json.loads(path.read_text())
+
+
+def load_preset(name: str, preset: str, params_cls) -> Any:
+    """The validated ``params_cls`` record of filter ``name`` in ``preset``."""
+    data = read_preset(preset).get("filters", {})
+    if name not in data:
+        raise ValueError(f"preset {preset!r} has no entry for filter {name!r} (has: {', '.join(sorted(data))})")
+    return params_cls.from_overrides(data[name].get("params", {}))
+
+
+def write_preset_entry(path: str | Path, name: str, params: dict, expected: dict, source: str) -> None:
+    """Add or replace one filter's entry in a preset file, atomically."""
+    path = Path(path)
+    data = json.loads(path.read_text()) if path.exists() else {"filters": {}}
+    data.setdefault("filters", {})[name] = {"params": params, "expected": expected, "source": source}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
+    tmp.replace(path)
