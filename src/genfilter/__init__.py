@@ -6,15 +6,9 @@
     res = gf.run(model, flt, n_particles=1000, n_steps=20, seed=0)
     res.error, res.floor, res.seconds
 """
-from . import filters, metrics, models, problems
+from . import filters, metrics, models, problems, reference
 from .experiment.run import RunResult, run
 
 __version__ = "0.1.0"
 __all__ = ["models", "filters", "metrics", "problems", "reference", "run", "RunResult", "__version__"]
 
-
-def __getattr__(name):  # lazy: reference pulls scipy-heavy code only when used
-    if name == "reference":
-        from . import reference
-        return reference
-    raise AttributeError(name)
