@@ -1,0 +1,88 @@
+"""EnKF and SIR against the exact Kalman filter, and the resampling schemes."""
+import numpy as np
+import pytest
+
+import genfilter as gf
+from genfilter.resampling import SCHEMES, resample
+
+from helpers import kalman_run
+
+
+@pytest.fixture(scope="module")
+def lg_model():
+    return gf.models.make("linear-gaussian", dim=4, obs_dim=2)
+
+
+def _kalman_check(name, model, n=20_000, steps=10, **kw):
+    rng = np.random.default_rng(7)
+    truth, obs = model.simulate_truth(steps, rng)
+    means, covs = model.kalman(obs)
+    flt = gf.filters.make(name, seed=3, **kw)
+    x = model.sample_initial(n, rng)
+    out = []
+    for t in range(steps):
+        x = model.transition(x, rng)
+        x = flt.assimilate(x, model.observe(x, rng), obs[t], model.log_likelihood)
+        out.append((x.mean(0), np.cov(x.T), means[t], covs[t]))
+    return out
+
+
+@pytest.mark.parametrize("name,mc_factor", [("enkf", 1.0), ("sir", 3.0)])
+def test_mean_and_covariance_match_kalman(lg_model, name, mc_factor):
+    """Posterior mean within 5 Monte-Carlo standard errors and covariance within 10% (relative to
+    the variance scale) at every step; SIR's resampling noise gets a wider MC factor. A wrong gain
+    (C_xy C_yy^-1 transposed, missing perturbation) or wrong weights fails at the first steps."""
+    n = 20_000
+    for mean, cov, km, kc in _kalman_check(name, lg_model, n=n):
+        se = np.sqrt(np.diag(kc) / n) * mc_factor
+        assert np.all(np.abs(mean - km) < 5 * se + 1e-12), (mean, km)
+        scale = np.sqrt(np.outer(np.diag(kc), np.diag(kc)))
+        assert np.abs(cov - kc).max() / scale.max() < 0.1 * max(1.0, mc_factor / 2)
+
+
+@pytest.mark.parametrize("name", ["enkf", "sir"])
+def test_aa_sw2_within_twice_the_floor(lg_model, name):
+    """aa-SW2 to the exact Gaussian posterior stays within 2x the sampling floor on average."""
+    err, floor, _, _ = kalman_run(gf.filters.make(name, seed=1), lg_model, 20_000, 10, seed=2)
+    assert err.mean() < 2.0 * floor.mean(), (err, floor)
+
+
+def test_enkf_fails_a_bimodal_posterior():
+    """The Gaussian ansatz cannot represent two modes: far above the floor (motivates the paper)."""
+    from genfilter.problems import BimodalProblem
+    from helpers import static_error
+
+    err, floor, xa = static_error(gf.filters.make("enkf"), BimodalProblem(), 4000)
+    assert err > 5 * floor
+
+
+def test_sir_needs_a_likelihood():
+    flt = gf.filters.make("sir")
+    with pytest.raises(ValueError, match="log_likelihood"):
+        flt.assimilate(np.zeros((5, 1)), np.zeros((5, 1)), np.zeros(1))
+
+
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+def test_resampling_is_unbiased(scheme):
+    """Average offspring counts equal N w_i (catches an off-by-one in the inverse CDF)."""
+    w = np.array([0.05, 0.5, 0.2, 0.25])
+    rng = np.random.default_rng(0)
+    counts = np.mean([np.bincount(resample(w, 1000, rng, scheme), minlength=4) for _ in range(200)], axis=0)
+    np.testing.assert_allclose(counts / 1000, w, atol=0.005)
+
+
+def test_low_variance_schemes_keep_counts_near_expectation():
+    """Systematic, stratified and residual give floor/ceil(N w_i) counts, multinomial does not."""
+    w = np.full(100, 0.01)
+    rng = np.random.default_rng(1)
+    for scheme in ("systematic", "residual"):
+        assert np.all(np.bincount(resample(w, 100, rng, scheme), minlength=100) == 1)
+    assert np.any(np.bincount(resample(w, 100, rng, "multinomial"), minlength=100) != 1)
+
+
+def test_unknown_scheme_and_degenerate_weights():
+    with pytest.raises(ValueError, match="resampling"):
+        gf.filters.make("sir", resampling="magic")
+    flt = gf.filters.make("sir")
+    with pytest.raises(ValueError, match="zero likelihood"):
+        flt.assimilate(np.zeros((5, 1)), np.zeros((5, 1)), np.zeros(1), lambda y, x: np.full(5, -np.inf))
