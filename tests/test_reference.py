@@ -43,8 +43,8 @@ def test_block_sir_matches_two_dimensional_quadrature():
     marginal within 0.03 in 1-D W2; the observed one (two sharp modes at +-sqrt(y)) in |x1| within
     0.03 and in its mass on each sign within 0.01. (The quantile function of the observed marginal
     jumps between the modes, so its W2 is dominated by the Monte-Carlo error of the mode masses and is
-    compared in these two parts.) A wrong F, a missing likelihood or unnormalised weights are off by
-    more than 0.1."""
+    compared in these two parts.) A wrong F (no rotation), process noise of 0.1 instead of sqrt(0.1),
+    or a wrong likelihood width are off by more than 0.1 at step 2."""
     model = gf.models.make("quadratic", dim=2)
     obs = np.array([[0.8], [1.5]])
     ref = block_sir_reference(model, obs, size=100_000, rng=np.random.default_rng(0))
