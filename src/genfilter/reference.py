@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -82,7 +83,7 @@ def weighted_quantiles(x: np.ndarray, w: np.ndarray | None, q: int) -> np.ndarra
     u = (np.arange(q) + 0.5) / q
     out = np.empty((q, x.shape[1]))
     for k in range(x.shape[1]):
-        order = np.argsort(x[:, k], kind="stable")
+        order = np.argsort(x[:, k])
         xs = x[order, k]
         if w is None:
             cdf = (np.arange(1, len(xs) + 1)) / len(xs)
@@ -128,23 +129,31 @@ def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int
         raise ValueError(f"model {model.name!r} has no log_likelihood: an SIR reference needs one")
     rng = np.random.default_rng(rng)
     obs = np.asarray(observations, dtype=float)
-    x = np.concatenate([model.sample_initial(min(chunk, size - s), rng) for s in range(0, size, chunk)])
+    starts = list(range(0, size, chunk))
+    x = np.concatenate([model.sample_initial(min(chunk, size - s), rng) for s in starts])
     qs, ss, ms, cs, es = [], [], [], [], []
-    for t, y in enumerate(obs):
-        logw = np.empty(size)
-        for s in range(0, size, chunk):
-            x[s:s + chunk] = model.transition(x[s:s + chunk], rng)
-            logw[s:s + chunk] = model.log_likelihood(y, x[s:s + chunk])
-        w = normalise_log_weights(logw)
-        qs.append(weighted_quantiles(x, w, quantiles))
-        mean, cov = _moments(x, w)
-        ms.append(mean)
-        cs.append(cov)
-        es.append(1.0 / np.sum(w * w))
-        ss.append(x[rng.permutation(resample(w, samples, rng, "systematic"))])
-        x = x[resample(w, size, rng, "systematic")]
-        if progress:
-            progress(t + 1)
+    logw = np.empty(size)
+
+    def advance(job):  # one chunk: its own generator, so threads never share random state
+        s, seed = job
+        g = np.random.default_rng(seed)
+        x[s:s + chunk] = model.transition(x[s:s + chunk], g)
+        logw[s:s + chunk] = model.log_likelihood(y, x[s:s + chunk])
+
+    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, len(starts)))) as pool:
+        for t, y in enumerate(obs):
+            seeds = rng.integers(0, 2**63, size=len(starts))
+            list(pool.map(advance, zip(starts, seeds)))  # NumPy releases the GIL: chunks run in parallel
+            w = normalise_log_weights(logw)
+            qs.append(weighted_quantiles(x, w, quantiles))
+            mean, cov = _moments(x, w)
+            ms.append(mean)
+            cs.append(cov)
+            es.append(1.0 / np.sum(w * w))
+            ss.append(x[rng.permutation(resample(w, samples, rng, "systematic"))])
+            x = x[resample(w, size, rng, "systematic")]
+            if progress:
+                progress(t + 1)
     return Reference("sir", size, np.array(qs), np.array(ss), np.array(ms), np.array(cs), np.array(es))
 
 

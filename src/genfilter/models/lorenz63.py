@@ -18,16 +18,40 @@ from .gaussian import AdditiveGaussianObservation
 
 def lorenz_rhs(x: np.ndarray, sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0) -> np.ndarray:
     """The Lorenz-63 vector field for each row of ``x`` (N, 3)."""
-    x1, x2, x3 = x[:, 0], x[:, 1], x[:, 2]
-    return np.stack([sigma * (x2 - x1), x1 * (rho - x3) - x2, x1 * x2 - beta * x3], axis=1)
+    return _rhs_rows(np.ascontiguousarray(np.asarray(x, dtype=float).T), sigma, rho, beta).T
+
+
+def _rhs_rows(z: np.ndarray, sigma: float, rho: float, beta: float) -> np.ndarray:
+    """The vector field on a (3, N) array: rows are contiguous, so each line is one fast vector op."""
+    out = np.empty_like(z)
+    np.subtract(z[1], z[0], out=out[0])
+    out[0] *= sigma
+    np.subtract(rho, z[2], out=out[1])
+    out[1] *= z[0]
+    out[1] -= z[1]
+    np.multiply(z[0], z[1], out=out[2])
+    out[2] -= beta * z[2]
+    return out
 
 
 def rk4_step(x: np.ndarray, dt: float, **kw) -> np.ndarray:
-    k1 = lorenz_rhs(x, **kw)
-    k2 = lorenz_rhs(x + 0.5 * dt * k1, **kw)
-    k3 = lorenz_rhs(x + 0.5 * dt * k2, **kw)
-    k4 = lorenz_rhs(x + dt * k3, **kw)
-    return x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    """One classical RK4 step for rows of ``x`` (N, 3)."""
+    z = np.ascontiguousarray(np.asarray(x, dtype=float).T)
+    return _rk4_rows(z, dt, **kw).T
+
+
+def _rk4_rows(z: np.ndarray, dt: float, sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0):
+    p = (sigma, rho, beta)
+    k1 = _rhs_rows(z, *p)
+    k2 = _rhs_rows(z + (0.5 * dt) * k1, *p)
+    k3 = _rhs_rows(z + (0.5 * dt) * k2, *p)
+    k4 = _rhs_rows(z + dt * k3, *p)
+    k2 += k3
+    k2 *= 2.0
+    k1 += k2
+    k1 += k4
+    k1 *= dt / 6.0
+    return z + k1
 
 
 class Lorenz63(AdditiveGaussianObservation):
@@ -53,12 +77,15 @@ class Lorenz63(AdditiveGaussianObservation):
             self.name = "lorenz63-euler"
 
     def propagate(self, x: np.ndarray) -> np.ndarray:
-        """The deterministic flow over one analysis interval."""
-        x = np.asarray(x, dtype=float)
+        """The deterministic flow over one analysis interval (computed on the (3, N) transpose)."""
+        z = np.ascontiguousarray(np.asarray(x, dtype=float).T)
+        p = self.params
         for _ in range(self.substeps):
-            x = rk4_step(x, self.dt, **self.params) if self.scheme == "rk4" else \
-                x + self.dt * lorenz_rhs(x, **self.params)
-        return x
+            if self.scheme == "rk4":
+                z = _rk4_rows(z, self.dt, **p)
+            else:
+                z = z + self.dt * _rhs_rows(z, p["sigma"], p["rho"], p["beta"])
+        return np.ascontiguousarray(z.T)
 
     def sample_initial(self, n, rng):
         return self.initial_std * standard_normal(rng, (n, 3))
