@@ -6,7 +6,8 @@ import torch
 
 sys.path.insert(0, os.path.dirname(__file__))  # for `import helpers`
 
-torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+# one thread: the test networks are small, and two threads on a busy 2-core machine oversubscribe
+torch.set_num_threads(1)
 
 
 @pytest.fixture
