@@ -28,7 +28,9 @@ class OptimConfig:
 
 
 def make_optimizer(params: Iterable[nn.Parameter], cfg: OptimConfig) -> torch.optim.Optimizer:
-    return torch.optim.AdamW(list(params), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    """AdamW with the multi-tensor (foreach) update, which PyTorch picks by default only on CUDA;
+    on the CPU it roughly halves the optimiser's share of a step for small networks."""
+    return torch.optim.AdamW(list(params), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
 
 
 def make_schedule(opt: torch.optim.Optimizer, iters: int, cfg: OptimConfig) -> torch.optim.lr_scheduler.LambdaLR:
