@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -102,12 +101,14 @@ def _compare_filters(args, names: list[str], title: str) -> tuple[dict, list[dic
     sets = _parse_sets(args.set, names)
     n_steps = args.steps or model.n_steps
     truth, obs = simulate_observations(model, n_steps, args.seed)
-    t0 = time.perf_counter()
-    print(f"reference ({gf.reference.method_for(model)}) for {model.name}, {n_steps} steps ...", file=sys.stderr)
-    ref = gf.reference.compute(model, obs, size=args.reference_size, seed=args.seed)
-    print(f"reference ready in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     results, rows = {}, []
     with _progress() as prog:
+        method = gf.reference.method_for(model)
+        units = len(model.block_models() or []) if method == "block-sir" else n_steps
+        task = prog.add_task(f"reference ({method})", total=units if method != "kalman" else 1)
+        ref = gf.reference.compute(model, obs, size=args.reference_size, seed=args.seed,
+                                   progress=lambda k: prog.update(task, completed=k))
+        prog.update(task, completed=prog.tasks[task].total)
         for name in names:
             task = prog.add_task(name, total=n_steps)
             kw = dict(sets[name])

@@ -5,9 +5,12 @@ Kept apart from the library core: ``import genfilter`` never imports matplotlib.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .experiment.run import RunResult
 
 __all__ = ["density_over_time", "error_over_time"]
 
