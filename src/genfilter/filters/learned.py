@@ -126,6 +126,7 @@ class LearnedFilter(Filter):
         log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
         self._sync()
         t1 = time.perf_counter()
+        self.transport_info: dict[str, Any] = {}  # a subclass may record transport diagnostics here
         with torch.no_grad():
             xa = self.transport(xs, ys, yo)
         self._sync()
@@ -133,8 +134,9 @@ class LearnedFilter(Filter):
         out = xa.detach().cpu().double().numpy()
         if not np.all(np.isfinite(out)):
             raise NonFiniteError(f"{self.name}: transport produced NaN/inf at analysis step {self.step}")
+        self.standardizer = std
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
-                     "transport_seconds": t2 - t1, **log}
+                     "transport_seconds": t2 - t1, **log, **self.transport_info}
         return std.x_inverse(out)
 
     def _sync(self) -> None:

@@ -1,0 +1,139 @@
+"""Optimal transport filter (OTF, paper §III-B, eq. 5; Al-Jarrah et al. 2024).
+
+The analysis map ``T(x, y)`` is the conditional Brenier map from the forecast ``P_X`` to the
+posterior ``P_{X|Y=y}``, found as the saddle point of the quadratic-cost semi-dual (eq. 5)
+
+    max_f min_T  J(f, T) = E_{P_XY} f(X, Y) + E_{P_X ⊗ P_Y} [ ½|T(X̄, Y) - X̄|² - f(T(X̄, Y), Y) ].
+
+Both the critic ``f`` (scalar) and the map ``T = x + net(x, y)`` are residual networks; the map's
+output layer starts at zero, so training starts from the identity. Training alternates
+``map_steps`` AdamW steps on ``T`` with one step on ``f`` (with ``lr_f = critic_lr_ratio * lr_T <
+lr_T``, notes §1.5), on a fresh independent pairing ``(X̄, Y)`` at every step. The analysis is one
+network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
+``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .. import nn as gnn
+from ..nn.mlp import ACTIVATIONS
+from ..params import param
+from .learned import LearnedFilter, TrainingParams
+
+__all__ = ["OTF", "OTFParams"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class OTFParams(TrainingParams):
+    """Hyper-parameters of OTF. ``spinup_iters``/``online_iters`` count outer iterations, each made of
+    ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates."""
+
+    owner = "otf"
+    spinup_iters: int = param(500, lo=0, hi=10**7, doc="outer iterations at the first analysis step")
+    online_iters: int = param(32, lo=0, hi=10**7, doc="outer iterations at each later step (warm start)")
+    lr: float = param(3e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate of the map T")
+    online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate of the map T")
+    batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
+    weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay (spin-up)")
+    warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of iterations of linear LR warm-up")
+    grad_clip: float = param(1.0, lo=0.0, hi=1e6, doc="gradient-norm clip per network (0 = off)")
+    map_steps: int = param(4, lo=1, hi=1000, doc="map (T) steps per critic (f) step")
+    critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
+    width: int = param(64, lo=4, hi=4096, doc="hidden width of the map T")
+    depth: int = param(2, lo=0, hi=32, doc="residual blocks of the map T")
+    critic_width: int = param(64, lo=4, hi=4096, doc="hidden width of the critic f")
+    critic_depth: int = param(2, lo=0, hi=32, doc="residual blocks of the critic f")
+    act: str = param("silu", choices=tuple(ACTIVATIONS), doc="activation of both networks")
+    layernorm: bool = param(False, doc="LayerNorm inside residual blocks")
+
+
+class OTF(LearnedFilter):
+    """Optimal transport filter: max-min of paper eq. (5) over a critic f and a residual map T."""
+
+    name = "otf"
+    Params = OTFParams
+    online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
+
+    def build(self, dim_x: int, dim_y: int) -> None:
+        p = self.params
+        self.map = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
+                                      layernorm=p.layernorm, zero_out=True).to(self.device)
+        self.critic = gnn.ConditionalNet(dim_x, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
+                                         act=p.act, layernorm=p.layernorm, zero_out=True).to(self.device)
+
+    def apply_map(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``T(x, y) = x + net(x, y)`` (standardised units)."""
+        return x + self.map(x, y)
+
+    def potential(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """The critic ``f(x, y)`` as a vector (B,)."""
+        return self.critic(x, y).squeeze(-1)
+
+    def fit(self, x, y, *, iters, spinup):
+        p = self.params
+        cfg_t = p.optim(spinup)
+        cfg_f = dataclasses.replace(cfg_t, lr=cfg_t.lr * p.critic_lr_ratio)
+        log = {}
+        if iters > 0:
+            log = self._train(x, y, iters, cfg_t, cfg_f)
+        log["saddle"] = self.saddle_value(x, y)
+        return log
+
+    def _train(self, x, y, iters, cfg_t, cfg_f) -> dict:
+        p = self.params
+        t_params = [q for q in self.map.parameters() if q.requires_grad]
+        f_params = [q for q in self.critic.parameters() if q.requires_grad]
+        opt_t, opt_f = gnn.make_optimizer(t_params, cfg_t), gnn.make_optimizer(f_params, cfg_f)
+        sched_t = gnn.make_schedule(opt_t, iters * p.map_steps, cfg_t)
+        sched_f = gnn.make_schedule(opt_f, iters, cfg_f)
+        saddle = torch.empty(iters, device=self.device)
+        where = self.where()
+        for k in range(iters):
+            for _ in range(p.map_steps):
+                xj, yj, xbar = self.independent_pairs(x, y, p.batch_size)
+                tx = self.apply_map(xbar, yj)
+                loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
+                _step(opt_t, t_params, loss_t, cfg_t.grad_clip)
+                sched_t.step()
+            tx = tx.detach()  # the last map step's output (one update stale), as the critic's input
+            f_joint, f_map = self.potential(xj, yj).mean(), self.potential(tx, yj).mean()
+            loss_f = f_map - f_joint
+            _step(opt_f, f_params, loss_f, cfg_f.grad_clip)
+            sched_f.step()
+            saddle[k] = (0.5 * (tx - xbar).pow(2).sum(-1).mean() - loss_f).detach()
+            if (k & 63) == 63 or k == iters - 1:  # check in blocks: no device sync every iteration
+                gnn.check_finite(saddle[max(0, k - 63):k + 1], where, self.step, k)
+        tail = saddle[-max(1, iters // 10):]
+        return {"saddle_train": float(tail.mean())}
+
+    @torch.no_grad()
+    def saddle_value(self, x: torch.Tensor, y: torch.Tensor) -> float:
+        """``J = E f(X,Y) - E f(T(X̄,Y),Y) + ½E|T(X̄,Y) - X̄|²`` on the whole ensemble, X̄ a fresh
+        independent draw; at the saddle it estimates ½ E_y W₂²(P_X, P_{X|Y})."""
+        n = x.shape[0]
+        shift = torch.randint(1, n, (n,), generator=self.gen, device=self.device)
+        xbar = x[(torch.arange(n, device=self.device) + shift) % n]
+        tx = self.apply_map(xbar, y)
+        value = (self.potential(x, y).mean() - self.potential(tx, y).mean()
+                 + 0.5 * (tx - xbar).pow(2).sum(-1).mean())
+        gnn.check_finite(value, self.where(), self.step, -1)
+        return float(value)
+
+    def transport(self, x, y, y_obs):
+        return self.apply_map(x, y_obs)
+
+
+def _step(opt: torch.optim.Optimizer, params: list[nn.Parameter], loss: torch.Tensor, clip: float) -> None:
+    """One optimiser step on ``params`` only (gradients of the other network are not formed)."""
+    grads = torch.autograd.grad(loss, params)
+    for q, g in zip(params, grads):
+        q.grad = g
+    if clip > 0:
+        nn.utils.clip_grad_norm_(params, clip)
+    opt.step()
+

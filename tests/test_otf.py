@@ -1,0 +1,179 @@
+"""Tests of the optimal transport filter (OTF, paper eq. 5): exact-map, bimodal, Kalman and
+training-regime checks. Iteration counts are reduced from the shipped defaults to keep the file
+fast; the tolerances are statistical (a few standard errors at the stated N)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import genfilter as gf
+from genfilter.filters.base import NonFiniteError
+from genfilter.problems import BimodalProblem, GaussianProblem
+
+from helpers import kalman_run, small_linear_model, static_error
+
+FAST = dict(spinup_iters=300, online_iters=16)  # reduced budgets for CI
+
+
+def _weights(flt) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in list(flt.map.parameters()) + list(flt.critic.parameters())]
+
+
+@pytest.fixture(scope="module")
+def gaussian_run():
+    """One trained analysis on the static Gaussian problem (gamma = 0.5, N = 2000)."""
+    prob = GaussianProblem(gamma=0.5, y_obs=1.0)
+    rng = np.random.default_rng(3)
+    x, y = prob.sample(2000, rng)
+    flt = gf.filters.make("otf", seed=0, **FAST)
+    xa = flt.assimilate(x, y, np.array([prob.y_obs]))
+    return prob, x, xa, flt
+
+
+def test_gaussian_map_matches_exact_brenier_map(gaussian_run):
+    """Each particle's analysis must be close to the exact conditional Brenier map
+    ``T(x_i, y_obs) = y/(1+g²) + x g/sqrt(1+g²)`` on the bulk (|x| < 2). Catches a wrong loss sign
+    (collapse to argmax f), a map that ignores y, or pairing x̄ with its own observation."""
+    prob, x, xa, _ = gaussian_run
+    exact = prob.ot_map(x, np.array([[prob.y_obs]]))
+    bulk = np.abs(x[:, 0]) < 2.0
+    rms = np.sqrt(np.mean((xa[bulk] - exact[bulk]) ** 2))
+    post_std = math.sqrt(prob.posterior_moments()[1])  # 0.447
+    print(f"otf gaussian map rms {rms:.4f}")
+    assert rms < 0.12 * post_std, rms  # 0.054: 12% of the posterior std
+    # the map is increasing in x (a Brenier map in 1-D is the monotone rearrangement)
+    order = np.argsort(x[bulk, 0])
+    assert np.mean(np.diff(xa[bulk][order, 0]) >= -1e-3) > 0.98
+
+
+def test_gaussian_analysis_moments_match_posterior(gaussian_run):
+    """Analysis mean and variance close to the exact posterior N(0.8, 0.2): the standard error of
+    the mean at N = 2000 is 0.01 and of the variance about 3%; a map that under- or over-contracts
+    the ensemble (e.g. a critic that is not maximised) misses these."""
+    prob, _, xa, _ = gaussian_run
+    mean, var = prob.posterior_moments()
+    assert abs(xa.mean() - mean) < 0.05
+    assert abs(xa.var() / var - 1) < 0.15
+
+
+def test_saddle_value_estimates_half_expected_w2(gaussian_run):
+    """The logged saddle value J estimates ½ E_y W₂²(P_X, P_X|Y) in standardised units; for the
+    Gaussian problem that is ½ (1/(1+g²) + (1 - g/sqrt(1+g²))²) = 0.553. Catches a wrong sign or a
+    missing term in the logged value, and a saddle point that was not reached."""
+    prob, _, _, flt = gaussian_run
+    g2 = prob.gamma**2
+    exact = 0.5 * (1 / (1 + g2) + (1 - math.sqrt(g2 / (1 + g2))) ** 2)
+    print(f"otf gaussian saddle {flt.info['saddle']:.3f} (exact {exact:.3f})")
+    assert abs(flt.info["saddle"] - exact) < 0.1, flt.info["saddle"]
+
+
+def test_bimodal_posterior_both_modes_near_floor():
+    """Static bimodal problem (Y = X²/2 + 0.4 W, y_obs = 1): aa-SW2 to the exact quadrature posterior
+    within 5x the sampling floor at N = 2000 (measured 2.1x), and each mode holds 40-60% of the mass. A filter that
+    collapses to one mode or fills the gap between the modes fails."""
+    prob = BimodalProblem(noise=0.4, y_obs=1.0)
+    flt = gf.filters.make("otf", seed=0, **FAST)
+    err, floor, xa = static_error(flt, prob, 2000, seed=1)
+    print(f"otf bimodal: aa-SW2 {err:.4f}, floor {floor:.4f}, gap mass {np.mean(np.abs(xa) < 0.5):.3f}")
+    assert err < 5.0 * floor, (err, floor)  # measured 2.1x (0.085 vs 0.041)
+    right = np.mean(xa[:, 0] > 0)
+    assert 0.4 < right < 0.6, right
+    assert np.mean(np.abs(xa[:, 0]) < 0.5) < 0.08  # the exact posterior has ~0.3% there
+
+
+def test_enkf_fails_bimodal_problem():
+    """The EnKF cannot represent the bimodal posterior: its error is far above the floor and it
+    leaves much mass between the modes (this is what makes the bimodal OTF test meaningful)."""
+    prob = BimodalProblem(noise=0.4, y_obs=1.0)
+    err, floor, xa = static_error(gf.filters.make("enkf"), prob, 2000, seed=1)
+    print(f"enkf bimodal: aa-SW2 {err:.4f}, floor {floor:.4f}, gap mass {np.mean(np.abs(xa) < 0.5):.3f}")
+    assert err > 8.0 * floor, (err, floor)
+    assert np.mean(np.abs(xa[:, 0]) < 0.5) > 0.2
+
+
+def test_linear_gaussian_multistep_close_to_kalman():
+    """Five analysis steps on a 3-D linear-Gaussian model (2 observed coordinates): the aa-SW2 to the
+    exact Kalman posterior stays within 4x the sampling floor (measured 3.0x) and the mean error within 0.25
+    posterior standard deviations at every step. Catches drift in warm-started online training."""
+    model = small_linear_model(dim=3, obs_dim=2)
+    flt = gf.filters.make("otf", seed=0, spinup_iters=200, online_iters=8)
+    errors, floors, mean_err, _ = kalman_run(flt, model, 1000, 5, seed=2)
+    print("otf kalman: errors", errors.round(3), "floors", floors.round(3), "mean err", mean_err.round(3))
+    assert np.mean(errors) < 4.0 * np.mean(floors), (errors, floors)  # measured 3.0x
+    assert np.max(mean_err) < 0.25, mean_err
+
+
+def _data(seed: int = 0, n: int = 500):
+    prob = GaussianProblem(gamma=0.5)
+    x, y = prob.sample(n, np.random.default_rng(seed))
+    return x, y, np.array([prob.y_obs])
+
+
+def test_budget_zero_freezes_spinup_weights():
+    """``budget=0`` (online_iters = 0): the networks do not change after the spin-up step, and the
+    later analysis is the frozen map applied to the new ensemble."""
+    flt = gf.filters.make("otf", seed=0, budget=0, spinup_iters=10)
+    assert flt.params.online_iters == 0
+    flt.assimilate(*_data(0))
+    w1 = _weights(flt)
+    flt.assimilate(*_data(1))
+    assert flt.info["spinup"] is False and flt.info["iters"] == 0
+    assert all(torch.equal(a, b) for a, b in zip(w1, _weights(flt)))
+
+
+def test_warm_start_trains_online_from_previous_weights():
+    """The second call trains ``online_iters`` iterations starting from the first call's weights:
+    the same network objects, changed (training happened) but only slightly (no re-initialisation,
+    which would move the weights by O(1))."""
+    flt = gf.filters.make("otf", seed=0, spinup_iters=10, online_iters=8, online_lr=1e-5)
+    flt.assimilate(*_data(0))
+    net, w1 = flt.map, _weights(flt)
+    flt.assimilate(*_data(1))
+    assert flt.info["spinup"] is False and flt.info["iters"] == 8
+    assert flt.map is net
+    w2 = _weights(flt)
+    change = max(float((a - b).abs().max()) for a, b in zip(w1, w2))
+    assert 0 < change < 1e-3, change
+
+
+def test_reset_forgets_training_and_is_reproducible():
+    """After ``reset()`` the next call spins up again, bit-identical to a fresh filter with the same
+    seed (seeded initialisation and mini-batches); a different seed gives a different result."""
+    data0, data1 = _data(0), _data(1)
+    flt = gf.filters.make("otf", seed=5, spinup_iters=10, online_iters=4)
+    first = flt.assimilate(*data0)
+    flt.assimilate(*data1)
+    flt.reset()
+    again = flt.assimilate(*data0)
+    assert flt.info["spinup"] is True and flt.info["iters"] == 10
+    fresh = gf.filters.make("otf", seed=5, spinup_iters=10, online_iters=4).assimilate(*data0)
+    assert np.array_equal(first, again) and np.array_equal(again, fresh)
+    other = gf.filters.make("otf", seed=6, spinup_iters=10, online_iters=4).assimilate(*data0)
+    assert not np.array_equal(other, fresh)
+
+
+def test_non_finite_loss_raises():
+    """A NaN in the critic's weights makes every loss NaN: training must stop with NonFiniteError
+    naming the filter, not return a NaN ensemble silently."""
+    flt = gf.filters.make("otf", seed=0, spinup_iters=10)
+    build = flt.build
+
+    def poisoned(n, m):
+        build(n, m)
+        with torch.no_grad():
+            flt.critic.net.inp.weight[0, 0] = float("nan")
+
+    flt.build = poisoned
+    with pytest.raises(NonFiniteError, match="otf"):
+        flt.assimilate(*_data(0))
+
+
+def test_bad_parameter_is_rejected():
+    """Invalid hyper-parameters fail at construction with the parameter's name."""
+    with pytest.raises(ValueError, match="map_steps"):
+        gf.filters.make("otf", map_steps=0)
+    with pytest.raises(ValueError, match="critic_lr_ratio"):
+        gf.filters.make("otf", critic_lr_ratio=2.0)
