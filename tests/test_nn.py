@@ -167,3 +167,19 @@ def test_registry_register_and_make():
     assert isinstance(gf.filters.make("shift", budget=1), Shift)
     with pytest.raises(TypeError):
         gf.filters.register("bad", dict)
+
+
+def test_ema_warmup_follows_a_short_training_phase():
+    """Restarted with warm-up, the average reaches the new weights within a few updates; a plain
+    0.99 average would still sit near the old ones (the lag that broke short SBF half-steps)."""
+    net = torch.nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        net.weight.fill_(0.0)
+    plain, warm = EMA(net, 0.99), EMA(net, 0.99, warmup=True)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    warm.restart()
+    for _ in range(10):
+        plain.update(net)
+        warm.update(net)
+    assert warm.module.weight.item() > 0.9 and plain.module.weight.item() < 0.1

@@ -56,16 +56,26 @@ def check_finite(loss: torch.Tensor, where: str, step: int, it: int) -> None:
 
 
 class EMA:
-    """Exponential moving average of a module's parameters (a frozen copy used for sampling)."""
+    """Exponential moving average of a module's parameters (a frozen copy used for sampling).
 
-    def __init__(self, module: nn.Module, decay: float) -> None:
-        self.decay = decay
+    With ``warmup=True`` the decay at the k-th update since :meth:`restart` is
+    ``min(decay, (1 + k) / (10 + k))``, so an average restarted before a short training phase
+    follows it instead of lagging behind the weights it started from.
+    """
+
+    def __init__(self, module: nn.Module, decay: float, *, warmup: bool = False) -> None:
+        self.decay, self.warmup, self.count = decay, warmup, 0
         self.module = copy.deepcopy(module).requires_grad_(False)
+
+    def restart(self) -> None:
+        self.count = 0
 
     @torch.no_grad()
     def update(self, module: nn.Module) -> None:
+        k, self.count = self.count, self.count + 1
+        decay = min(self.decay, (1.0 + k) / (10.0 + k)) if self.warmup else self.decay
         for pe, p in zip(self.module.parameters(), module.parameters()):
-            pe.lerp_(p, 1.0 - self.decay)
+            pe.lerp_(p, 1.0 - decay)
         for be, b in zip(self.module.buffers(), module.buffers()):
             be.copy_(b)
 

@@ -1,0 +1,167 @@
+"""Tests of the Schrödinger-bridge filter (notes §4, §9.5): the divergence, the bridge trainer on
+Gaussian boundaries, static posteriors, a linear-Gaussian run against Kalman, and the regimes."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import genfilter as gf
+from genfilter import problems
+from genfilter.filters.sbf import SBFParams, SchrodingerBridge, policy_and_divergence
+from genfilter.nn import ConditionalNet, OptimConfig
+
+from helpers import kalman_run, small_linear_model, static_error
+
+# small, fast settings shared by the 1-D tests (the defaults are sized for the n = 10 benchmark)
+FAST = dict(width=32, depth=2, sde_steps=20, grid_power=1.5, batch_size=32, spinup_iters=150,
+            spinup_stages=4, lr=3e-3)
+
+
+def test_divergence_exact_and_hutchinson_match_autograd_jacobian():
+    """The closed-form tangent pass must give the network output and the trace of its x-Jacobian
+    (autograd reference) for every activation and with LayerNorm; Hutchinson must average to it.
+    Catches a wrong activation derivative, a missing residual/LayerNorm term or the y/time
+    columns leaking into the divergence."""
+    torch.manual_seed(0)
+    for act in ("silu", "tanh", "gelu"):
+        for ln in (False, True):
+            net = ConditionalNet(3, 2, 3, width=16, depth=2, act=act, layernorm=ln, zero_out=False,
+                                 time_dim=4).double()
+            x, y, t = torch.randn(6, 3).double(), torch.randn(6, 2).double(), torch.rand(6).double()
+            out, div = policy_and_divergence(net, x, y, t)
+            jac = torch.func.vmap(torch.func.jacrev(lambda a, b, c: net(a[None], b[None], c[None])[0]))(x, y, t)
+            exact = torch.diagonal(jac, dim1=1, dim2=2).sum(-1)
+            assert torch.allclose(out, net(x, y, t), atol=1e-12)
+            assert torch.allclose(div, exact, atol=1e-10), (act, ln)
+            probes = torch.randint(0, 2, (6, 4000, 3)).double() * 2 - 1
+            _, est = policy_and_divergence(net, x, y, t, probes)
+            scale = jac.pow(2).sum((1, 2)).sqrt()          # Hutchinson std <= |J|_F sqrt(2 / P)
+            assert torch.all((est - exact).abs() < 5 * scale * math.sqrt(2 / 4000) + 1e-6), (act, ln)
+
+
+def test_gaussian_bridge_matches_closed_form_coupling_and_hits_both_marginals():
+    """1-D bridge N(-0.5, 1) (tau = 0) <-> N(0.5, 1) (tau = 1), g = 1, six IPF stages: the learned coupling's
+    cross-covariance must be near rho = (sqrt(eps^2 + 4 s0^2 s1^2) - eps)/2 = 0.618 (notes §4.3),
+    and forward/backward simulation must land on the other end's mean and std. Catches a single
+    biased IPF stage (Brownian coupling: rho = 1, end std sqrt 2), an independent coupling (rho = 0),
+    a sign error in either drift (ends at the wrong mean) and wrong stored-drift pairing."""
+    m0, s0, m1, s1, g = -0.5, 1.0, 0.5, 1.0, 1.0
+    p = SBFParams(g=g, **{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")})
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    br = SchrodingerBridge(1, 0, p, device="cpu", gen=gen)
+    n = 2000
+    x0 = m0 + s0 * torch.randn(n, 1, generator=gen)
+    x1 = m1 + s1 * torch.randn(n, 1, generator=gen)
+    none = torch.zeros(n, 0)
+    cfg = OptimConfig(lr=3e-3, warmup_frac=0.02, grad_clip=1.0)
+    for stage in range(6):  # IPF: the mean gap shrinks ~2x per stage at this correlation
+        if stage:
+            br.train_forward(x1[torch.randperm(n, generator=gen)], none, 100, cfg, where="test", step=0)
+        br.train_backward(x0, none, 100, cfg, where="test", step=0)
+    m = 20000
+    a = m0 + s0 * torch.randn(m, 1, generator=gen)
+    b = br.sample_forward(a, torch.zeros(m, 0))
+    c = m1 + s1 * torch.randn(m, 1, generator=gen)
+    d = br.sample_backward(c, torch.zeros(m, 0))
+    rho = (math.sqrt(g**4 + 4 * s0**2 * s1**2) - g**2) / 2
+    cov_f = float(((a - a.mean()) * (b - b.mean())).mean())
+    cov_b = float(((c - c.mean()) * (d - d.mean())).mean())
+    assert abs(cov_f - rho) < 0.1 and abs(cov_b - rho) < 0.1, (cov_f, cov_b, rho)
+    assert abs(float(b.mean()) - m1) < 0.1 and abs(float(b.std()) - s1) < 0.1, (b.mean(), b.std())
+    assert abs(float(d.mean()) - m0) < 0.1 and abs(float(d.std()) - s0) < 0.1, (d.mean(), d.std())
+
+
+def test_static_gaussian_posterior_recovered():
+    """X ~ N(0,1), Y = X + 0.5 W, y_obs = 1: the analysis mean and variance must be near the exact
+    N(0.8, 0.2). Tolerances: mean 0.1, variance 0.15..0.27 (the Euler reverse kernel inflates the
+    spread by a few per cent at 20 steps). Catches a lost y-conditioning (prior N(0,1)), a
+    reversed direction (a forecast-like spread) and a transport that stops one step short."""
+    flt = gf.filters.make("sbf", seed=0, **FAST)
+    err, floor, xa = static_error(flt, problems.GaussianProblem(gamma=0.5), 2000, seed=0)
+    assert abs(xa.mean() - 0.8) < 0.1, xa.mean()
+    assert 0.15 < xa.var() < 0.27, xa.var()
+    assert err < 5 * floor, (err, floor)
+
+
+def test_static_bimodal_posterior_keeps_both_modes():
+    """Y = X^2/2 + 0.4 W, y_obs = 1: modes at +-1.41 with equal mass and only 8 % of the exact mass
+    in |x| < 0.5. Each side must hold 40-60 % of the particles, each mode's neighbourhood at least
+    20 %, the trough less than 20 %. Catches mode collapse (one side empty) and a unimodal,
+    EnKF-like answer centred at 0 (most mass in the trough)."""
+    flt = gf.filters.make("sbf", seed=0, **FAST)
+    err, floor, xa = static_error(flt, problems.BimodalProblem(noise=0.4, y_obs=1.0), 2000, seed=0)
+    x = xa[:, 0]
+    assert 0.4 <= np.mean(x > 0) <= 0.6, np.mean(x > 0)
+    assert np.mean(np.abs(x - 1.41) < 0.5) > 0.2 and np.mean(np.abs(x + 1.41) < 0.5) > 0.2
+    assert np.mean(np.abs(x) < 0.5) < 0.2, np.mean(np.abs(x) < 0.5)
+    assert err < 0.3, err
+
+
+def test_linear_gaussian_run_stays_within_a_multiple_of_the_floor():
+    """Four analysis steps on a 2-D linear-Gaussian model (one observed coordinate) with online
+    warm-started training (128 steps per policy): every step's aa-SW2 to the Kalman posterior
+    within 3x the sampling floor (measured 1.4-2.0x) and the mean error below 0.15 posterior std. Catches drift in the online regime, a broken
+    re-standardisation between steps and a wrong conditioning in more than one dimension."""
+    model = small_linear_model(dim=2, obs_dim=1)
+    flt = gf.filters.make("sbf", seed=0, **{**FAST, "online_iters": 128, "online_lr": 1e-3})
+    errors, floors, mean_err, _ = kalman_run(flt, model, n=1000, steps=4, seed=0)
+    assert np.all(errors < 3 * floors), (errors, floors)
+    assert np.all(mean_err < 0.15), mean_err
+
+
+def _weights(flt):
+    return [t.detach().clone() for t in flt.bridge.bwd.parameters()]
+
+
+def test_budget_zero_warm_start_and_reset_behave_as_documented():
+    """budget=0 freezes the spin-up policies (no weight changes at step 2, info iters = 0);
+    budget=1 warm-starts (step 2 trains online_iters_per_level steps from the step-1 weights:
+    changed, but close to them); reset() forgets training and the same seed reproduces step 1
+    bit-identically. Catches retraining from scratch online, ignored budgets and leaking state."""
+    rng = np.random.default_rng(0)
+    prob = problems.GaussianProblem(gamma=0.5)
+    x, y = prob.sample(500, rng)
+    x2, y2 = prob.sample(500, rng)
+    yo = np.array([1.0])
+    small = {**FAST, "spinup_iters": 40, "spinup_stages": 2}
+
+    frozen = gf.filters.make("sbf", seed=3, budget=0, **small)
+    assert frozen.params.online_iters == 0
+    frozen.assimilate(x, y, yo)
+    w1 = _weights(frozen)
+    frozen.assimilate(x2, y2, yo)
+    assert frozen.info["spinup"] is False and frozen.info["iters"] == 0
+    assert all(torch.equal(a, b) for a, b in zip(w1, _weights(frozen)))
+
+    warm = gf.filters.make("sbf", seed=3, budget=1, **small)
+    assert warm.params.online_iters == type(warm).online_iters_per_level
+    first = warm.assimilate(x, y, yo)
+    w1 = _weights(warm)
+    warm.assimilate(x2, y2, yo)
+    w2 = _weights(warm)
+    assert warm.info["spinup"] is False and warm.info["iters"] == warm.params.online_iters
+    moved = sum(float((a - b).norm()) for a, b in zip(w1, w2))
+    size = sum(float(a.norm()) for a in w1)
+    assert 0 < moved < 0.2 * size, (moved, size)
+
+    warm.reset()
+    assert not warm.built
+    again = warm.assimilate(x, y, yo)
+    assert warm.info["spinup"] is True
+    np.testing.assert_array_equal(first, again)
+
+
+def test_parameters_validated_and_device_defaults():
+    """Bad overrides fail at construction naming the parameter; the registry builds the class."""
+    with pytest.raises(ValueError, match="sde_steps"):
+        gf.filters.make("sbf", sde_steps=0)
+    with pytest.raises(ValueError, match="time_dim"):
+        gf.filters.make("sbf", time_dim=7)
+    with pytest.raises(ValueError, match="unknown"):
+        gf.filters.make("sbf", not_a_parameter=1)
+    flt = gf.filters.make("sbf", budget=4)
+    assert flt.params.online_iters == 4 * type(flt).online_iters_per_level and flt.device == "cpu"
