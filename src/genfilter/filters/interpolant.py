@@ -1,0 +1,254 @@
+"""Interpolant filters: FMF, SIF-ODE and SIF-SDE (paper §III-C and §III-D).
+
+One family, three registered members. Training regresses a velocity ``b`` (and, with noise, a
+denoiser ``η``) on the stochastic interpolant of paper eq. (sifinterp),
+
+    X_τ = (1-τ) X̄ + τ X + γ(τ) Z,    γ(τ) = ε √(τ(1-τ)),
+
+with ``X̄`` an independent forecast draw (never paired with its own ``y``, notes §0), ``Z ~ N(0, I)``
+and ``τ ~ U[δ, 1-δ]`` (``γ̇`` is infinite at the end points). Targets: ``b ← X − X̄ + γ̇(τ) Z``
+(eq. fmfloss) and ``η ← Z`` (eq. sifloss). Inference pushes each forecast particle from ``τ = 0`` to
+``τ = 1`` at ``y = y_obs``, through the ODE ``dx = b dτ`` (eq. fmfode) or the SDE
+
+    dx = [b − (λ² γ(τ) / 2) η] dτ + λ γ(τ) dW.
+
+**Correction of the paper.** The paper prints the drift as ``b + (λ²γ²/2) η`` (eq. sifsde). With
+``η = E[Z | X_τ]`` the score is ``−η/γ``, and the drift that keeps the ODE's marginals for noise
+``λγ dW`` is ``b + (λ²γ²/2)·score = b − (λ²γ/2) η`` (notes §3.3, DESIGN.md §5); the printed one
+widens a N(3, 0.5²) target to std 0.785 (``tests/test_integrate.py`` guards this).
+
+**Regularisation.** A perfectly fitted field reproduces the posterior of the *empirical* forecast
+mixture and so inherits particle-filter degeneracy; accuracy comes from a smooth field. The shipped
+defaults (measured on the quadratic benchmark, n = 10, N = 10³) use a small network (width 64, two
+residual blocks), a short spin-up (2000 iterations at 10⁻³), a short online refinement (16
+iterations per budget level at 10⁻⁴), Heun with 5 steps, and a Liu–West kernel jitter of the
+training targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` in standardised units (keeps the ensemble
+mean and covariance; inflates a conditional variance by about ``h²``); SIF uses ε = 0.5 (0.2 and 1.0
+measured worse).
+
+* ``fmf``: ε = 0, λ = 0 (linear interpolant, no denoiser head);
+* ``sif-ode``: ε > 0, λ = 0 (the denoiser head is an auxiliary target for the shared trunk);
+* ``sif-sde``: ε > 0, λ ≥ 0 (default 1).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .. import nn as gnn
+from ..integrate import odeint, sdeint
+from ..params import param
+from .learned import LearnedFilter, TrainingParams
+
+__all__ = [
+    "FMF",
+    "SIFODE",
+    "SIFSDE",
+    "FMFParams",
+    "InterpolantFilter",
+    "InterpolantParams",
+    "SIFODEParams",
+    "SIFSDEParams",
+    "gamma",
+    "gamma_dot",
+]
+
+
+def gamma(tau, eps: float):
+    """Interpolant noise amplitude ``γ(τ) = ε √(τ(1−τ))`` (tensor or float ``tau``)."""
+    if isinstance(tau, torch.Tensor):
+        return eps * torch.sqrt((tau * (1 - tau)).clamp_min(0.0))
+    return eps * math.sqrt(max(tau * (1 - tau), 0.0))
+
+
+def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
+    """``γ̇(τ) = ε (1 − 2τ) / (2 √(τ(1−τ)))``; finite for τ in (0, 1) (training clips τ)."""
+    return eps * (1 - 2 * tau) / (2 * torch.sqrt(tau * (1 - tau)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class InterpolantParams(TrainingParams):
+    """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
+
+    owner = "interpolant"
+    spinup_iters: int = param(2000, lo=0, hi=10**7, doc="optimizer iterations at the first analysis step")
+    online_iters: int = param(64, lo=0, hi=10**7, doc="optimizer iterations at each later step (warm start)")
+    lr: float = param(1e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate")
+    online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate")
+    batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
+    width: int = param(64, lo=4, hi=4096, doc="width of the residual MLP")
+    depth: int = param(2, lo=0, hi=32, doc="number of residual blocks")
+    act: str = param("silu", choices=("silu", "gelu", "tanh", "relu", "elu", "softplus"), doc="activation")
+    layernorm: bool = param(False, doc="pre-norm LayerNorm in the residual blocks")
+    time_dim: int = param(16, lo=2, hi=512, doc="size of the sinusoidal time embedding (even)")
+    time_scale: float = param(20.0, lo=1e-3, hi=1e4, doc="highest angular frequency of the time embedding")
+    time_max_period: float = param(50.0, lo=1.0, hi=1e5, doc="ratio of highest to lowest time frequency")
+    eps: float = param(0.0, lo=0.0, hi=10.0, doc="interpolant noise level ε in γ(τ) = ε√(τ(1−τ))")
+    lam: float = param(0.0, lo=0.0, hi=10.0, doc="SDE diffusion multiplier λ (0 = ODE)")
+    denoiser_weight: float = param(1.0, lo=0.0, hi=100.0, doc="weight of the η loss (used when ε > 0)")
+    tau_clip: float = param(1e-3, lo=0.0, hi=0.25, doc="δ: training times τ ~ U[δ, 1−δ]")
+    ode_solver: str = param("heun", choices=("euler", "heun", "rk4"), doc="ODE stepper at inference")
+    sde_solver: str = param("heun", choices=("euler-maruyama", "heun"), doc="SDE stepper (λ > 0)")
+    steps: int = param(5, lo=1, hi=100_000, doc="integration steps over τ in [0, 1] at inference")
+    ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="EMA of weights used for transport (0 = off)")
+    jitter: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
+                          "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.time_dim % 2:
+            raise ValueError(f"{self._owner()}: parameter 'time_dim' = {self.time_dim} is invalid; "
+                             "allowed: an even integer")
+        if self.lam > 0 and not (self.eps > 0 and self.denoiser_weight > 0):
+            raise ValueError(f"{self._owner()}: lam = {self.lam} > 0 needs eps > 0 and denoiser_weight > 0 "
+                             "(the SDE drift uses the learned denoiser)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FMFParams(InterpolantParams):
+    """FMF: deterministic linear interpolant (ε = 0) and its ODE (λ = 0); both fixed."""
+
+    owner = "fmf"
+    eps: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for FMF (use sif-ode for ε > 0)")
+    lam: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for FMF (use sif-sde for λ > 0)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SIFODEParams(InterpolantParams):
+    """SIF-ODE: stochastic interpolant (ε > 0), probability-flow ODE (λ = 0, fixed)."""
+
+    owner = "sif-ode"
+    eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
+    lam: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for SIF-ODE (use sif-sde for λ > 0)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SIFSDEParams(InterpolantParams):
+    """SIF-SDE: stochastic interpolant (ε > 0) and the marginal-preserving SDE (λ ≥ 0)."""
+
+    owner = "sif-sde"
+    eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
+    lam: float = param(1.0, lo=0.0, hi=10.0, doc="SDE diffusion multiplier λ (noise λγ(τ)dW)")
+
+
+class _Fields(nn.Module):
+    """One trunk on ``(x, y, emb(τ))`` with a velocity head ``b`` and an optional denoiser head ``η``.
+
+    The trunk and ``b`` head are a :class:`~genfilter.nn.ConditionalNet`; ``η`` is a second zero-
+    initialised linear output of width n on the same features (built after the trunk, so the trunk's
+    initialisation does not depend on whether ``η`` exists).
+    """
+
+    def __init__(self, dim_x: int, dim_y: int, p: InterpolantParams, denoiser: bool) -> None:
+        super().__init__()
+        self.body = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
+                                       layernorm=p.layernorm, zero_out=True, time_dim=p.time_dim,
+                                       time_scale=p.time_scale, time_max_period=p.time_max_period)
+        self.eta = None
+        if denoiser:
+            self.eta = nn.Linear(p.width, dim_x)
+            nn.init.zeros_(self.eta.weight)
+            nn.init.zeros_(self.eta.bias)
+
+    def forward(self, x, y, tau, need_eta: bool = True):
+        h = self.body.net.features(self.body.inputs(x, y, tau))
+        b = self.body.net.out(h)
+        eta = self.eta(h) if (need_eta and self.eta is not None) else None
+        return b, eta
+
+
+class InterpolantFilter(LearnedFilter):
+    """Shared implementation of FMF / SIF-ODE / SIF-SDE (see the module docstring)."""
+
+    Params = InterpolantParams
+    online_iters_per_level = 16
+
+    # -- LearnedFilter pieces --------------------------------------------------------------------
+    def build(self, dim_x: int, dim_y: int) -> None:
+        p = self.params
+        self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser()).to(self.device)
+        self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
+
+    def _uses_denoiser(self) -> bool:
+        p = self.params
+        return p.eps > 0 and (p.denoiser_weight > 0 or p.lam > 0)
+
+    def fit(self, x, y, *, iters, spinup):
+        p = self.params
+        n_eps, delta = p.eps, p.tau_clip
+        w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
+        size = min(p.batch_size, x.shape[0])
+        h = p.jitter
+        shrink = math.sqrt(1.0 - h * h)
+
+        def loss_fn(_k: int) -> torch.Tensor:
+            x1, yb, x0 = self.independent_pairs(x, y, size)
+            tau = delta + (1 - 2 * delta) * torch.rand(size, 1, generator=self.gen, device=self.device)
+            # Z is drawn for every member (also ε = 0), so that at a fixed seed the random stream,
+            # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
+            z = torch.randn(x1.shape, generator=self.gen, device=self.device)
+            if h > 0:  # Liu-West kernel smoothing of the target: keeps the ensemble mean and covariance
+                x1 = shrink * x1 + h * torch.randn(x1.shape, generator=self.gen, device=self.device)
+            xt = (1 - tau) * x0 + tau * x1
+            target = x1 - x0
+            if n_eps > 0:
+                xt = xt + gamma(tau, n_eps) * z
+                target = target + gamma_dot(tau, n_eps) * z
+            b, eta = self.net(xt, yb, tau, need_eta=w_eta > 0)
+            loss = torch.mean((b - target) ** 2)
+            if w_eta > 0:
+                loss = loss + w_eta * torch.mean((eta - z) ** 2)
+            return loss
+
+        losses = gnn.fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step,
+                         ema=self.ema)
+        if not losses:
+            return {"loss": float("nan")}
+        tail = losses[-min(len(losses), 64):]
+        return {"loss": sum(tail) / len(tail)}
+
+    def transport(self, x, y, y_obs):
+        p = self.params
+        net = self.ema.module if self.ema is not None else self.net
+        if p.lam == 0:
+            def field(tau: float, xi: torch.Tensor) -> torch.Tensor:
+                return net(xi, y_obs, tau, need_eta=False)[0]
+
+            return odeint(field, x, steps=p.steps, method=p.ode_solver)
+
+        lam, n_eps = p.lam, p.eps
+
+        def drift(tau: float, xi: torch.Tensor) -> torch.Tensor:
+            b, eta = net(xi, y_obs, tau)
+            # marginal-preserving drift b − (λ²γ/2)η (the paper's printed b + (λ²γ²/2)η is wrong)
+            return b - (0.5 * lam**2 * gamma(tau, n_eps)) * eta
+
+        def diffusion(tau: float) -> float:
+            return lam * gamma(tau, n_eps)
+
+        return sdeint(drift, diffusion, x, steps=p.steps, method=p.sde_solver, generator=self.gen)
+
+
+class FMF(InterpolantFilter):
+    """Flow-matching filter: ε = 0, ODE (paper §III-C, eqs. fmfode, fmfloss, fmfinterpolant)."""
+
+    name = "fmf"
+    Params = FMFParams
+
+
+class SIFODE(InterpolantFilter):
+    """Stochastic-interpolant filter with the probability-flow ODE (paper §III-D, item 2)."""
+
+    name = "sif-ode"
+    Params = SIFODEParams
+
+
+class SIFSDE(InterpolantFilter):
+    """Stochastic-interpolant filter with the corrected SDE (paper §III-D, item 3; see module doc)."""
+
+    name = "sif-sde"
+    Params = SIFSDEParams
+    stochastic = True
