@@ -28,9 +28,14 @@ class OptimConfig:
 
 
 def make_optimizer(params: Iterable[nn.Parameter], cfg: OptimConfig) -> torch.optim.Optimizer:
-    """AdamW with the multi-tensor (foreach) update, which PyTorch picks by default only on CUDA;
-    on the CPU it roughly halves the optimiser's share of a step for small networks."""
-    return torch.optim.AdamW(list(params), lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+    """AdamW with the fused update where this PyTorch supports it for the parameters' device (on
+    the CPU it cuts the optimiser's share of a step for small networks by about a third), else
+    the multi-tensor (foreach) update."""
+    params = list(params)
+    try:
+        return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
 
 
 def make_schedule(opt: torch.optim.Optimizer, iters: int, cfg: OptimConfig) -> torch.optim.lr_scheduler.LambdaLR:
