@@ -124,3 +124,20 @@ def test_cli_bad_input_exits_2_with_one_line(argv, match, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0] and err[0].startswith("genfilter: error:")
+
+
+def test_cli_bench_writes_the_design_json(tmp_path):
+    """bench: per filter and N the online/spin-up seconds, errors under both protocols, EnKF ratios."""
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--filters", "sir", "--sizes", "200", "--dim", "2", "--steps", "3",
+                 "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    rows = {r["filter"]: r for r in rep["summary"]}
+    assert set(rows) == {"enkf", "sir"}  # the EnKF is always run as the timing baseline
+    for r in rows.values():
+        assert r["status"] == "ok" and r["N"] == 200
+        for key in ("online_seconds", "spinup_seconds", "error", "floor", "paper_error", "paper_floor",
+                    "paper_ratio", "online_vs_enkf"):
+            assert np.isfinite(r[key])
+    assert rows["enkf"]["online_vs_enkf"] == pytest.approx(1.0)
+    assert rep["machine"]["threads"] >= 1 and rep["config"]["dim"] == 2
