@@ -11,7 +11,7 @@ import dataclasses
 import math
 from typing import Any, Mapping, Sequence
 
-__all__ = ["Params", "param", "parse_value"]
+__all__ = ["Params", "param", "like", "parse_value"]
 
 
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,
@@ -19,6 +19,14 @@ def param(default: Any, *, lo: float | None = None, hi: float | None = None,
     """A dataclass field with its validation rule: numeric range ``[lo, hi]`` or ``choices``."""
     return dataclasses.field(default=default,
                              metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc})
+
+
+def like(cls: type, name: str, default: Any, *, doc: str | None = None) -> Any:
+    """A field with the validation rule (and doc) of ``cls.name`` and a new ``default``: how a
+    subclass retunes an inherited hyper-parameter without restating its range."""
+    md = {f.name: f for f in dataclasses.fields(cls)}[name].metadata
+    return param(default, lo=md.get("lo"), hi=md.get("hi"), choices=md.get("choices"),
+                 doc=md.get("doc", "") if doc is None else doc)
 
 
 def _allowed(f: dataclasses.Field) -> str:

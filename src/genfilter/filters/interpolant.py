@@ -74,11 +74,7 @@ class InterpolantParams(TrainingParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
 
     owner = "interpolant"
-    spinup_iters: int = param(2000, lo=0, hi=10**7, doc="optimizer iterations at the first analysis step")
-    online_iters: int = param(64, lo=0, hi=10**7, doc="optimizer iterations at each later step (warm start)")
-    lr: float = param(1e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate")
-    online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate")
-    batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
+    # spinup_iters 2000, online_iters 64, lr 1e-3, online_lr 1e-4, batch 256: the TrainingParams defaults
     width: int = param(64, lo=4, hi=4096, doc="width of the residual MLP")
     depth: int = param(2, lo=0, hi=32, doc="number of residual blocks")
     act: str = param("silu", choices=("silu", "gelu", "tanh", "relu", "elu", "softplus"), doc="activation")

@@ -22,7 +22,7 @@ from torch import nn
 
 from .. import nn as gnn
 from ..nn.mlp import ACTIVATIONS
-from ..params import param
+from ..params import like, param
 from .learned import LearnedFilter, TrainingParams
 
 __all__ = ["OTF", "OTFParams"]
@@ -34,14 +34,11 @@ class OTFParams(TrainingParams):
     ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates."""
 
     owner = "otf"
-    spinup_iters: int = param(500, lo=0, hi=10**7, doc="outer iterations at the first analysis step")
-    online_iters: int = param(32, lo=0, hi=10**7, doc="outer iterations at each later step (warm start)")
-    lr: float = param(3e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate of the map T")
-    online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate of the map T")
-    batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
-    weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay (spin-up)")
-    warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of iterations of linear LR warm-up")
-    grad_clip: float = param(1.0, lo=0.0, hi=1e6, doc="gradient-norm clip per network (0 = off)")
+    spinup_iters: int = like(TrainingParams, "spinup_iters", 500, doc="outer iterations at the first analysis step")
+    online_iters: int = like(TrainingParams, "online_iters", 32, doc="outer iterations at each later step")
+    lr: float = like(TrainingParams, "lr", 3e-3, doc="spin-up learning rate of the map T")
+    online_lr: float = like(TrainingParams, "online_lr", 1e-4, doc="online learning rate of the map T")
+    grad_clip: float = like(TrainingParams, "grad_clip", 1.0, doc="gradient-norm clip per network (0 = off)")
     map_steps: int = param(4, lo=1, hi=1000, doc="map (T) steps per critic (f) step")
     critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
     width: int = param(64, lo=4, hi=4096, doc="hidden width of the map T")
