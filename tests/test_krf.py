@@ -177,3 +177,43 @@ def test_affine_part_at_identity_network_is_the_enkf():
     np.testing.assert_allclose(krf, enkf, atol=1e-5)
     no_affine = gf.filters.make("krf", spinup_iters=0, affine=False).assimilate(x, y, yo)
     np.testing.assert_allclose(no_affine, x, atol=1e-5)  # identity map: nothing moves
+
+
+def test_inversion_beyond_training_range_continues_linearly_not_flat():
+    """Catches an inversion that follows a flat (slope ~ slope_floor) learned map beyond the
+    training range of x_k: a tail target z_k then lands |dz| / eps (here ~200) units away. With
+    ``bounds`` the root is the linear continuation's, from the crossed bound with slope
+    ``max(dS/dx(bound), tail_slope)``, and never further out than the learned map's own root;
+    roots inside the range are unchanged."""
+    net = MonotoneTriangularMap(1, 1, width=8, depth=1, head_width=4)  # identity network: g = b
+    y = torch.zeros(1, 1)
+    z = torch.tensor([[-2.0], [0.01], [2.5]], dtype=torch.float64)
+    bounds = (torch.tensor([-3.0]), torch.tensor([3.0]))
+    with torch.no_grad():
+        net.b.fill_(-30.0)  # slope = softplus(-30) + eps ~ eps = 0.01: flat everywhere
+    flat, _ = net.invert(y, z)
+    assert abs(float(flat[0, 0]) + 200.0) < 1e-3  # the failure mode: 200 units out
+    xa, diag = net.invert(y, z, bounds=bounds, tail_slope=1.0)
+    s_lo, s_hi = -0.03, 0.03  # S(+-3) of the flat map
+    np.testing.assert_allclose(xa[:, 0].numpy(), [-3.0 + (-2.0 - s_lo), 1.0, 3.0 + (2.5 - s_hi)], atol=1e-5)
+    assert diag["tail_particles"] == [2]
+    with torch.no_grad():
+        net.b.fill_(float(np.log(np.expm1(5.0 - net.eps))))  # slope 5: the learned root is the nearer one
+    steep, _ = net.invert(y, z)
+    xa, _ = net.invert(y, z, bounds=(torch.tensor([-0.2]), torch.tensor([0.2])), tail_slope=1.0)
+    np.testing.assert_allclose(xa.numpy(), steep.numpy(), atol=1e-9)
+    np.testing.assert_allclose(steep[:, 0].numpy(), z[:, 0].numpy() / 5.0, atol=1e-6)
+
+
+def test_quadratic_first_analysis_has_no_far_outliers():
+    """Catches the quadratic dim-4 failure: at the first analysis (seed 0, shipped defaults) the
+    map conditioned on y_obs and a tail x_<4 is flat below x_4 ~ 0, and without the tail
+    continuation particles landed at |x| = 14 (forecast |x| <= 3.7; later steps reached 140+ and
+    fed back through the standardisation). Every analysis particle must stay near the forecast
+    range (measured 4.8 with the fix)."""
+    model = gf.models.make("quadratic", dim=4)
+    flt = gf.filters.make("krf", seed=0)
+    res = gf.run(model, flt, n_particles=1000, n_steps=1, seed=0, reference=False)
+    forecast_max = float(np.abs(res.particles[0]).max()) + 1.0  # + transition noise margin
+    assert float(np.abs(res.particles[1]).max()) < forecast_max + 2.5, np.abs(res.particles[1]).max(0)
+    assert flt.last_inversion["inversion_residual"] < 1e-6

@@ -33,6 +33,15 @@ inversion (the trunk stays float32; the same evaluation is used for both), so th
 far below 1e-6; a residual above ``tol`` (default 1e-6, standardised units) raises
 :class:`InversionError`.
 
+The map is identified only on the range of the training ``x_k``. Conditioned on ``y_obs`` and
+an analysis ``x_<k`` where training pairs are sparse, the learned ``S_k`` can be flat (slope at
+``slope_floor``) beyond that range, and a tail ``z_k`` then lands ``|dz| / eps`` away (seen:
+|x| = 14 to 140 standardised on the quadratic model with n = 4, fed back into later steps through
+the standardisation). A root outside ``[min_i X^i_k, max_i X^i_k]`` is therefore replaced by the
+root of ``S_k`` continued linearly from the crossed bound with slope at least ``tail_slope``
+(default 1, a unit-scale tail) and never further out than the learned root; roots inside the range
+are unchanged (``tail_slope = 0`` restores the plain inverse).
+
 Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
 ``w = L^{-1}(x - K y)`` (exact for Gaussians, = EnKF at an identity network) and learns the
 network on ``w``; it is better on linear-Gaussian models but worse on the bimodal quadratic
@@ -71,6 +80,9 @@ class KRFParams(TrainingParams):
     slope_floor: float = param(1e-2, lo=1e-6, hi=1.0, doc="eps added to softplus(g): minimum slope")
     act: str = param("silu", choices=("silu", "tanh", "gelu", "elu", "relu"), doc="trunk activation")
     newton_iters: int = param(100, lo=1, hi=10_000, doc="maximum safeguarded-Newton iterations")
+    tail_slope: float = param(1.0, lo=0.0, hi=1e3,
+                              doc="minimum slope of the linear continuation of S_k beyond the training x_k "
+                                  "in the inversion (0 = off: the learned map everywhere)")
     tol: float = param(1e-6, lo=1e-14, hi=1e-2, doc="maximum allowed inversion residual (standardised)")
     affine: bool = param(False, doc="whiten x given y by the ensemble's affine KR map (EnKF part) first")
     train_noise: float = param(0.0, lo=0.0, hi=1.0,
@@ -208,7 +220,8 @@ class MonotoneTriangularMap(nn.Module):
 
     @torch.no_grad()
     def invert(self, y_obs: torch.Tensor, z: torch.Tensor, x_init: torch.Tensor | None = None, *,
-               max_iter: int = 100, tol: float = 1e-6) -> tuple[torch.Tensor, dict]:
+               max_iter: int = 100, tol: float = 1e-6, bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+               tail_slope: float = 1.0) -> tuple[torch.Tensor, dict]:
         """Solve ``S(y_obs, xa) = z`` (float64 ``z`` of shape (N, n)) one coordinate at a time.
 
         Per coordinate, for all particles at once: :meth:`_solve` from ``x_init[:, k]`` (default
@@ -218,47 +231,94 @@ class MonotoneTriangularMap(nn.Module):
         outside it the fixed-node quadrature of a localised slope bump need not stay monotone);
         the walk ends by ``|xi| = |z_k - c_k| / eps`` at the latest (``|S_k - c_k| >= eps |xi|``).
         Raises :class:`InversionError` if the largest float64 residual exceeds ``tol``.
+
+        ``bounds = (lo, hi)`` (each (n,)): the range of the training ``x_k``, the only place where
+        the map is identified. A root that falls outside it is replaced by the root of the learned
+        ``S_k`` continued linearly from the bound it crossed, with slope
+        ``max(dS_k/dx_k(bound), tail_slope)`` (closed form). Without this, a conditional map that
+        is flat (slope near ``slope_floor``) beyond the data sends a tail ``z_k`` tens or hundreds
+        of units away (``|dx| = |dz| / eps``); roots inside the range are unchanged.
         """
         N = z.shape[0]
         dt = torch.float64
         xa = torch.zeros(N, self.n, dtype=torch.float32, device=z.device)
         xa64 = torch.zeros(N, self.n, dtype=dt, device=z.device)
-        iters, walks, worst = [], [], 0.0
+        iters, walks, tails, worst = [], [], [], 0.0
         for k in range(self.n):
             c, u, a = self.context(y_obs, xa, k)
             zk = z[:, k] - c.to(dt)
             x0 = torch.zeros_like(zk) if x_init is None else x_init[:, k].to(dt)
-            # coarse solve with a float32 head (cheap), then float64 polish of the same map
-            z32 = zk.float()
-            xi32, it1, w1 = self._solve(u.float(), a.float(), z32, x0.float(), torch.full_like(z32, 0.5),
-                                        1e-5 * (1 + z32.abs()), max_iter)
-            u64, a64 = u.to(dt), a.to(dt)
-            goal = torch.clamp((1.0 + zk.abs()) * 1e-9, max=0.01 * tol)
-            # polish: chord steps with the float32 slope (contraction ~1e-6 per step), float64 values
-            slope = self.integral(u.float(), a.float(), xi32)[1].to(dt)
-            xi, it2, w2 = xi32.to(dt), 0, 0
-            fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
-            while it2 < 3 and not bool((fx.abs() <= goal).all()):
-                it2 += 1
-                xi = xi - torch.where(slope > 0, fx / slope, torch.zeros_like(fx))
-                fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
-            bad = fx.abs() > goal
-            if bool(bad.any()):  # rare: full float64 safeguarded solve for the particles left over
-                xb, it3, w2 = self._solve(u64[bad], a64[bad], zk[bad], xi[bad], 1e-5 * (1 + xi[bad].abs()),
-                                          goal[bad], max_iter)
-                xi = xi.masked_scatter(bad, xb)
-                it2 += it3
-                fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
-            resid = float(fx.abs().max()) if N else 0.0
+            xi, info = self._invert_1d(u, a, zk, x0, max_iter, tol, k)
+            out = None
+            if bounds is not None:
+                xi, out = self._tails(u, a, zk, xi, float(bounds[0][k]), float(bounds[1][k]), tail_slope)
+            (it1, it2), (w1, w2), resid = info
             worst = max(worst, resid)
-            if not resid < tol:
-                raise InversionError(f"KRF inversion of coordinate {k + 1}: residual {resid:.3g} >= {tol:g} "
-                                     f"after {it1}+{it2} Newton/bisection iterations (standardised units)")
             iters.append((it1, it2))
             walks.append((w1, w2))
+            tails.append(0 if out is None else int(out.sum()))
             xa64[:, k] = xi
             xa[:, k] = xi.to(torch.float32)
-        return xa64, {"inversion_iters": iters, "bracket_steps": walks, "inversion_residual": worst}
+        return xa64, {"inversion_iters": iters, "bracket_steps": walks, "tail_particles": tails,
+                      "inversion_residual": worst}
+
+    def _tails(self, u, a, zk, xi, lo: float, hi: float, tail_slope: float):
+        """Replace roots ``xi`` outside ``[lo, hi]`` by those of the linear continuation (float64 head).
+
+        The continuation beyond a bound has value ``S_k(bound)`` and slope
+        ``max(dS_k/dx_k(bound), tail_slope)``; ``zk`` is already shifted by ``c_k``. The new root
+        lies between the bound and the learned root (a learned map steeper than the continuation
+        keeps its root; one that puts the root outside while the continuation's is inside, i.e.
+        is not monotone there, gives the bound). Returns ``(xi, out)``, ``out`` marking the
+        particles that were outside.
+        """
+        below, above = xi < lo, xi > hi
+        out = below | above
+        if not bool(out.any()):
+            return xi, out
+        dt = torch.float64
+        end = torch.where(below[out], torch.tensor(lo, dtype=dt, device=xi.device),
+                          torch.tensor(hi, dtype=dt, device=xi.device))
+        val, der = self.integral(u[out].to(dt), a[out].to(dt), end)
+        step = (zk[out] - val) / der.clamp_min(tail_slope)
+        # on the crossed side, and never further out than the learned map's own root
+        learned = xi[out] - end
+        sign = torch.sign(learned)
+        step = sign * torch.minimum((sign * step).clamp_min(0.0), learned.abs())
+        return xi.masked_scatter(out, end + step), out
+
+    def _invert_1d(self, u, a, zk, x0, max_iter: int, tol: float, k: int):
+        """Coarse float32 solve then float64 polish of ``integral(u, a, xi) = zk`` (coordinate ``k``)."""
+        dt = torch.float64
+        N = zk.shape[0]
+        if N == 0:
+            return zk.clone(), ((0, 0), (0, 0), 0.0)
+        # coarse solve with a float32 head (cheap), then float64 polish of the same map
+        z32 = zk.float()
+        xi32, it1, w1 = self._solve(u.float(), a.float(), z32, x0.float(), torch.full_like(z32, 0.5),
+                                    1e-5 * (1 + z32.abs()), max_iter)
+        u64, a64 = u.to(dt), a.to(dt)
+        goal = torch.clamp((1.0 + zk.abs()) * 1e-9, max=0.01 * tol)
+        # polish: chord steps with the float32 slope (contraction ~1e-6 per step), float64 values
+        slope = self.integral(u.float(), a.float(), xi32)[1].to(dt)
+        xi, it2, w2 = xi32.to(dt), 0, 0
+        fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
+        while it2 < 3 and not bool((fx.abs() <= goal).all()):
+            it2 += 1
+            xi = xi - torch.where(slope > 0, fx / slope, torch.zeros_like(fx))
+            fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
+        bad = fx.abs() > goal
+        if bool(bad.any()):  # rare: full float64 safeguarded solve for the particles left over
+            xb, it3, w2 = self._solve(u64[bad], a64[bad], zk[bad], xi[bad], 1e-5 * (1 + xi[bad].abs()),
+                                      goal[bad], max_iter)
+            xi = xi.masked_scatter(bad, xb)
+            it2 += it3
+            fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
+        resid = float(fx.abs().max()) if N else 0.0
+        if not resid < tol:
+            raise InversionError(f"KRF inversion of coordinate {k + 1}: residual {resid:.3g} >= {tol:g} "
+                                 f"after {it1}+{it2} Newton/bisection iterations (standardised units)")
+        return xi, ((it1, it2), (w1, w2), resid)
 
 
 class KRF(LearnedFilter):
@@ -335,7 +395,9 @@ class KRF(LearnedFilter):
         z = (c + val).double()
         if not bool(torch.isfinite(z).all()):
             raise NonFiniteError(f"{self.where()}: S(Y, X) is not finite at analysis step {self.step}")
-        wa, diag = self.net.invert(y_obs, z, x_init=w, max_iter=p.newton_iters, tol=p.tol)
+        bounds = (w.min(0).values, w.max(0).values) if p.tail_slope > 0 else None
+        wa, diag = self.net.invert(y_obs, z, x_init=w, max_iter=p.newton_iters, tol=p.tol, bounds=bounds,
+                                   tail_slope=p.tail_slope)
         xa = y_obs.double() @ self.K.T + wa @ self.L.T
         self.last_z = z
         self.last_inversion = {**diag, "max_abs_z": float(z.abs().max()), "max_abs_xa": float(xa.abs().max()),
