@@ -119,7 +119,7 @@ def _compare_filters(args, names: list[str], title: str) -> tuple[dict, list[dic
                 res = gf.run(model, flt, n_particles=args.N, n_steps=n_steps, seed=args.seed, reference=ref,
                              progress=lambda k, T, task=task: prog.update(task, completed=k))
             except (ValueError, FloatingPointError, RuntimeError) as exc:
-                if isinstance(exc, ValueError) and not isinstance(exc, FloatingPointError) and len(names) == 1:
+                if isinstance(exc, ValueError) and len(names) == 1:
                     raise
                 rows.append({"filter": name, "status": "failed", "reason": f"{type(exc).__name__}: {exc}"})
                 continue
@@ -246,9 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except (UsageError, ValueError) as exc:
-        if isinstance(exc, FloatingPointError):
-            raise
+    except ValueError as exc:  # UsageError included
         print(f"genfilter: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

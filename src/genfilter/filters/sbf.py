@@ -247,12 +247,9 @@ class SchrodingerBridge:
         if iters <= 0:
             return []
         xs, zs = self.simulate_forward(x0, y0)
-        pts = xs[1:]                                   # Ẑ(s_j, ·) is queried at X_{j+1}
-        b = min(self.p.batch_size, x0.shape[0])
-        if self.ema_bwd is not None:
-            self.ema_bwd.restart()
-        losses = fit_module(self.bwd, lambda k: self._loss(self.bwd, pts, zs, y0, b), iters, cfg,
-                            where=where + " (backward policy)", step=step, ema=self.ema_bwd)
+        # Ẑ(s_j, ·) is queried at X_{j+1}
+        losses = self._fit_policy(self.bwd, self.ema_bwd, xs[1:], zs, y0, iters, cfg,
+                                  where=where + " (backward policy)", step=step)
         self.trained_bwd = True
         return losses
 
@@ -262,14 +259,19 @@ class SchrodingerBridge:
         if iters <= 0:
             return []
         xs, zs = self.simulate_backward(x1, y1)
-        pts = xs[:-1]                                  # Z(s_j, ·) is queried at X_j
-        b = min(self.p.batch_size, x1.shape[0])
-        if self.ema_fwd is not None:
-            self.ema_fwd.restart()
-        losses = fit_module(self.fwd, lambda k: self._loss(self.fwd, pts, zs, y1, b), iters, cfg,
-                            where=where + " (forward policy)", step=step, ema=self.ema_fwd)
+        # Z(s_j, ·) is queried at X_j
+        losses = self._fit_policy(self.fwd, self.ema_fwd, xs[:-1], zs, y1, iters, cfg,
+                                  where=where + " (forward policy)", step=step)
         self.trained_fwd = True
         return losses
+
+    def _fit_policy(self, net, ema, pts, zs, y, iters, cfg, *, where: str, step: int) -> list[float]:
+        """Fit ``net`` on simulated points against the other direction's drifts ``zs``."""
+        b = min(self.p.batch_size, y.shape[0])
+        if ema is not None:
+            ema.restart()
+        return fit_module(net, lambda k: self._loss(net, pts, zs, y, b), iters, cfg, where=where, step=step,
+                          ema=ema)
 
     def sample_backward(self, x1: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """Backward SDE over the full horizon tau = 1 -> 0 (the analysis map)."""
