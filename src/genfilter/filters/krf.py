@@ -137,18 +137,24 @@ class MonotoneTriangularMap(nn.Module):
     def integral(self, u: torch.Tensor, a: torch.Tensor, xk: torch.Tensor, derivative: bool = True):
         """``x_k sum_q w_q r(g(x_k s_q))`` and its exact derivative in ``x_k``; dtype follows ``u``.
 
-        ``u, a``: (..., H); ``xk``: (...). Returns two tensors of shape (...).
+        ``u, a``: (..., H); ``xk``: (...). Returns two tensors of shape (...). The sums over the
+        tanh units are contractions (einsum), and without autograd the (..., Q, H) buffer is reused in
+        place: this evaluation is the inner loop of the inversion.
         """
         dt = u.dtype
         s, w, v, b = self.s.to(dt), self.w.to(dt), self.v.to(dt), self.b.to(dt)
         t = xk[..., None] * s                                        # (..., Q)
-        th = torch.tanh(u[..., None, :] + v * t[..., None])          # (..., Q, H)
-        g = b + (th * a[..., None, :]).sum(-1)                       # (..., Q)
+        pre = torch.addcmul(u[..., None, :], t[..., None], v)        # u_j + v_j t, (..., Q, H)
+        inplace = not torch.is_grad_enabled()
+        th = pre.tanh_() if inplace else torch.tanh(pre)
+        g = b + torch.einsum("...qh,...h->...q", th, a)            # (..., Q)
         r = F.softplus(g) + self.eps
         val = xk * (r * w).sum(-1)
         if not derivative:
             return val, None
-        g_t = ((1 - th * th) * (a * v)[..., None, :]).sum(-1)      # dg/dt at the nodes
+        av = a * v
+        th2 = th.square_() if inplace else th * th
+        g_t = av.sum(-1, keepdim=True) - torch.einsum("...qh,...h->...q", th2, av)  # dg/dt at the nodes
         der = (w * (r + t * torch.sigmoid(g) * g_t)).sum(-1)         # d/dx [x sum_q w_q r(g(x s_q))]
         return val, der
 
@@ -173,50 +179,56 @@ class MonotoneTriangularMap(nn.Module):
 
         Expanding bracket from ``x0`` (first step ``width0``, doubling) towards the root, then
         safeguarded Newton: a Newton step is taken while it stays inside the bracket and the
-        previous Newton step halved ``|f|``; otherwise bisection. Returns (xi, iterations, walk).
+        previous Newton step halved ``|f|``; otherwise bisection. Each pass evaluates only the
+        particles still open (most close within two or three). Returns ``(xi, slope, iterations,
+        walk)``, ``slope`` the derivative at each particle's last Newton evaluation.
         """
-        def f(xi):
-            return self.integral(u, a, xi, derivative=False)[0] - zk
+        def f(idx, xi):
+            return self.integral(u[idx], a[idx], xi, derivative=False)[0] - zk[idx]
 
-        f0 = f(x0)
+        everyone = torch.arange(zk.shape[0], device=zk.device)
+        f0 = f(everyone, x0)
         lo, hi, flo, fhi = x0.clone(), x0.clone(), f0.clone(), f0.clone()
-        up, width = f0 < 0, width0.clone()
-        open_ = f0 != 0
+        width = width0.clone()
+        act = everyone[f0 != 0]
         walk = 0
-        while bool(open_.any()):
+        while act.numel():
             walk += 1
             if walk > 200:
                 raise InversionError("KRF inversion: no bracket found within 200 doublings")
-            cand = torch.where(up, hi + width, lo - width)
-            fc = f(cand)
+            up = f0[act] < 0
+            l, h, fl, fh = lo[act], hi[act], flo[act], fhi[act]
+            cand = torch.where(up, h + width[act], l - width[act])
+            fc = f(act, cand)
             # moving up: the old hi becomes lo; moving down: the old lo becomes hi
-            lo, hi = torch.where(open_, torch.where(up, hi, cand), lo), torch.where(open_, torch.where(up, cand, lo), hi)
-            flo, fhi = (torch.where(open_, torch.where(up, fhi, fc), flo),
-                        torch.where(open_, torch.where(up, fc, flo), fhi))
-            open_ = open_ & ~((flo <= 0) & (fhi >= 0))
-            width = width * 2
+            l, h = torch.where(up, h, cand), torch.where(up, cand, l)
+            fl, fh = torch.where(up, fh, fc), torch.where(up, fc, fl)
+            lo[act], hi[act], flo[act], fhi[act] = l, h, fl, fh
+            width[act] = 2 * width[act]
+            act = act[~((fl <= 0) & (fh >= 0))]
         span = fhi - flo  # start from the regula-falsi point of the bracket
         xi = torch.where(span > 0, lo - flo * (hi - lo) / torch.where(span > 0, span, 1.0), x0)
         prev = torch.full_like(zk, math.inf)
         took_newton = torch.zeros_like(zk, dtype=torch.bool)
         tiny = 4 * torch.finfo(zk.dtype).eps
-        it = 0
+        slope = torch.zeros_like(zk)
+        act, it = everyone, 0
         for it in range(1, max_iter + 1):
-            val, der = self.integral(u, a, xi)
-            fx = val - zk
+            x = xi[act]
+            val, der = self.integral(u[act], a[act], x)
+            slope[act] = der
+            fx = val - zk[act]
             res = fx.abs()
-            done = res <= goal
-            if bool(done.all()):
+            done = res <= goal[act]
+            l, h = torch.where(fx < 0, x, lo[act]), torch.where(fx > 0, x, hi[act])
+            newton = x - fx / der
+            ok = (der > 0) & (newton > l) & (newton < h) & (~took_newton[act] | (res <= 0.5 * prev[act]))
+            x = torch.where(done, x, torch.where(ok, newton, 0.5 * (l + h)))
+            lo[act], hi[act], xi[act], prev[act], took_newton[act] = l, h, x, res, ok
+            act = act[~done & ((h - l) > tiny * (1.0 + x.abs()))]
+            if not act.numel():
                 break
-            lo = torch.where(fx < 0, xi, lo)
-            hi = torch.where(fx > 0, xi, hi)
-            newton = xi - fx / der
-            ok = (der > 0) & (newton > lo) & (newton < hi) & (~took_newton | (res <= 0.5 * prev))
-            prev, took_newton = res, ok
-            xi = torch.where(done, xi, torch.where(ok, newton, 0.5 * (lo + hi)))
-            if bool(((hi - lo) <= tiny * (1.0 + xi.abs())).all()):
-                break
-        return xi, it, walk
+        return xi, slope, it, walk
 
     @torch.no_grad()
     def invert(self, y_obs: torch.Tensor, z: torch.Tensor, x_init: torch.Tensor | None = None, *,
@@ -293,27 +305,28 @@ class MonotoneTriangularMap(nn.Module):
         N = zk.shape[0]
         if N == 0:
             return zk.clone(), ((0, 0), (0, 0), 0.0)
-        # coarse solve with a float32 head (cheap), then float64 polish of the same map
+        # coarse solve with a float32 head (cheap), then float64 polish of the same map: chord
+        # steps with the float32 slope, re-evaluating only the particles above the goal
         z32 = zk.float()
-        xi32, it1, w1 = self._solve(u.float(), a.float(), z32, x0.float(), torch.full_like(z32, 0.5),
-                                    1e-5 * (1 + z32.abs()), max_iter)
+        xi32, slope, it1, w1 = self._solve(u.float(), a.float(), z32, x0.float(), torch.full_like(z32, 0.5),
+                                           1e-5 * (1 + z32.abs()), max_iter)
         u64, a64 = u.to(dt), a.to(dt)
         goal = torch.clamp((1.0 + zk.abs()) * 1e-9, max=0.01 * tol)
-        # polish: chord steps with the float32 slope (contraction ~1e-6 per step), float64 values
-        slope = self.integral(u.float(), a.float(), xi32)[1].to(dt)
-        xi, it2, w2 = xi32.to(dt), 0, 0
+        xi, slope, it2, w2 = xi32.to(dt), slope.to(dt), 0, 0
         fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
-        while it2 < 3 and not bool((fx.abs() <= goal).all()):
+        act = torch.nonzero(fx.abs() > goal).squeeze(-1)
+        while it2 < 3 and act.numel():
             it2 += 1
-            xi = xi - torch.where(slope > 0, fx / slope, torch.zeros_like(fx))
-            fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
-        bad = fx.abs() > goal
-        if bool(bad.any()):  # rare: full float64 safeguarded solve for the particles left over
-            xb, it3, w2 = self._solve(u64[bad], a64[bad], zk[bad], xi[bad], 1e-5 * (1 + xi[bad].abs()),
-                                      goal[bad], max_iter)
-            xi = xi.masked_scatter(bad, xb)
+            xs = xi[act] - torch.where(slope[act] > 0, fx[act] / slope[act], torch.zeros_like(fx[act]))
+            xi[act] = xs
+            fx[act] = self.integral(u64[act], a64[act], xs, derivative=False)[0] - zk[act]
+            act = act[fx[act].abs() > goal[act]]
+        if act.numel():  # rare: full float64 safeguarded solve for the particles left over
+            xb, _, it3, w2 = self._solve(u64[act], a64[act], zk[act], xi[act], 1e-5 * (1 + xi[act].abs()),
+                                         goal[act], max_iter)
+            xi[act] = xb
             it2 += it3
-            fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
+            fx[act] = self.integral(u64[act], a64[act], xb, derivative=False)[0] - zk[act]
         resid = float(fx.abs().max()) if N else 0.0
         if not resid < tol:
             raise InversionError(f"KRF inversion of coordinate {k + 1}: residual {resid:.3g} >= {tol:g} "
