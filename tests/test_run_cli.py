@@ -6,6 +6,8 @@ import pytest
 
 import genfilter as gf
 from genfilter.cli import main
+from genfilter.experiment.run import simulate_observations
+from genfilter.params import Params
 from genfilter.experiment.spec import RunSpec, execute
 from genfilter.experiment.store import ResultStore, config_hash
 
@@ -141,3 +143,40 @@ def test_cli_bench_writes_the_design_json(tmp_path):
             assert np.isfinite(r[key])
     assert rows["enkf"]["online_vs_enkf"] == pytest.approx(1.0)
     assert rep["machine"]["threads"] >= 1 and rep["config"]["dim"] == 2
+    assert "analysis_ratio" not in rows["sir"]
+    assert main(["bench", "--filters", "sir", "--sizes", "200", "--dim", "2", "--steps", "3", "--analysis-only",
+                 "--json", str(path)]) == 0
+    rows = {r["filter"]: r for r in json.loads(path.read_text())["summary"]}
+    assert rows["sir"]["analysis_ratio"] > 0 and np.isfinite(rows["enkf"]["analysis_ratio"])
+
+
+class _Shift(gf.filters.Filter):
+    """A deliberately wrong 'analysis' (x + 5) that records every forecast it is given."""
+
+    name = "shift"
+    Params = Params
+
+    def _reset(self):
+        self.seen = []
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        self.seen.append(x.copy())
+        return x + 5.0
+
+
+def test_reference_prior_restarts_every_forecast_from_the_reference():
+    """prior='reference' must forecast from reference draws, so a wrong analysis cannot leak into the
+    next step (it would with the ordinary cycle); the forecast mean is then A · reference mean."""
+    model = gf.models.make("linear-gaussian", dim=2, obs_dim=1)
+    ref = gf.reference.compute(model, simulate_observations(model, 4, 0)[1], seed=0)
+    for prior, expect_shift in (("filter", True), ("reference", False)):
+        flt = _Shift()
+        gf.run(model, flt, n_particles=2000, n_steps=4, seed=0, reference=ref, prior=prior)
+        for t in range(1, 4):
+            want = model.A @ ref.means[t - 1]
+            off = np.abs(flt.seen[t].mean(0) - want).max()
+            assert (off > 2.0) if expect_shift else (off < 0.1), (prior, t, off)
+    with pytest.raises(ValueError, match="prior"):
+        gf.run(model, _Shift(), n_particles=100, n_steps=2, reference=ref, prior="oracle")
+    with pytest.raises(ValueError, match="joint sample"):
+        gf.run(model, _Shift(), n_particles=10**5, n_steps=2, reference=ref, prior="reference")

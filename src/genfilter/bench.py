@@ -5,6 +5,10 @@ step (mean of the later steps), mean aa-SW2 and sampling floor over the steps, u
 protocol (the whole reference) and the paper code's protocol (reference = 2000 random draws
 of the reference, floor = N further draws; error/floor is the figure to compare). Timings are
 also given as ratios to the EnKF measured in the same run.
+
+With ``analysis_only`` each filter also runs with ``prior="reference"`` (every forecast starts
+from reference draws, see :func:`genfilter.run`): its ``analysis_ratio`` is the error/floor of
+the analysis map alone, and the gap to ``paper_ratio`` is what the cycle's compounding adds.
 """
 from __future__ import annotations
 
@@ -40,7 +44,7 @@ def paper_protocol(res, rng: np.random.Generator, n_ref: int = 2000) -> tuple[fl
 
 def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, dim: int = 10, n_steps: int = 20,
               seeds: int = 1, device: str = "cpu", threads: int | None = None,
-              budget: int | None = None) -> dict[str, Any]:
+              budget: int | None = None, analysis_only: bool = False) -> dict[str, Any]:
     import torch
 
     import genfilter as gf
@@ -76,9 +80,15 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
                                      "reason": f"{type(exc).__name__}: {exc}"})
                         continue
                     pe, pf = paper_protocol(res, np.random.default_rng([s, n, 99]))
-                    runs.append({"filter": name, "N": n, "seed": s, "status": "ok", **res.summary(),
-                                 "paper_error": pe, "paper_floor": pf, "paper_ratio": pe / pf,
-                                 "wall_seconds": time.perf_counter() - t0, "params": repr(flt)})
+                    rec = {"filter": name, "N": n, "seed": s, "status": "ok", **res.summary(),
+                           "paper_error": pe, "paper_floor": pf, "paper_ratio": pe / pf,
+                           "wall_seconds": time.perf_counter() - t0, "params": repr(flt)}
+                    if analysis_only and n <= refs[s].samples.shape[1]:
+                        res = gf.run(model, flt, n_particles=n, n_steps=n_steps, seed=s, reference=refs[s],
+                                     prior="reference")
+                        ae, af = paper_protocol(res, np.random.default_rng([s, n, 98]))
+                        rec["analysis_ratio"] = ae / af
+                    runs.append(rec)
     summary = []
     for n in sizes:
         ok = [r for r in runs if r["N"] == n and r["status"] == "ok"]
@@ -93,6 +103,9 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
             m = {k: float(np.mean([r[k] for r in rs])) for k in
                  ("error", "floor", "online_seconds", "spinup_seconds", "paper_error", "paper_floor")}
             ratios = np.array([r["paper_ratio"] for r in rs])
+            analysis = [r["analysis_ratio"] for r in rs if "analysis_ratio" in r]
+            if analysis:
+                m["analysis_ratio"] = float(np.mean(analysis))
             summary.append({"filter": name, "N": n, "status": "ok", "seeds": len(rs), **m,
                             "ratio": m["error"] / m["floor"], "paper_ratio": float(ratios.mean()),
                             "paper_ratio_sem": float(ratios.std(ddof=1) / np.sqrt(len(rs))) if len(rs) > 1 else None,
@@ -106,5 +119,5 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
     return {"machine": {"platform": platform.platform(), "python": sys.version.split()[0], "torch": torch.__version__,
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
             "config": {"model": "quadratic", "dim": dim, "n_steps": n_steps, "sizes": list(sizes), "seeds": seeds,
-                       "budget": budget},
+                       "budget": budget, "analysis_only": analysis_only},
             "paper_code": PAPER_CODE, "summary": summary, "runs": runs}

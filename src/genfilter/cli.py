@@ -78,13 +78,17 @@ def _table(rows: list[dict[str, Any]], title: str):
     from rich.table import Table
 
     t = Table(title=title)
-    for col in ("filter", "aa-SW2", "floor", "error/floor", "online s/step", "spin-up s"):
+    extra = any("analysis_ratio" in r for r in rows)  # bench --analysis-only
+    cols = ("filter", "aa-SW2", "floor", "error/floor") + (("analysis-only e/f",) if extra else ()) + (
+        "online s/step", "spin-up s")
+    for col in cols:
         t.add_column(col, justify="left" if col == "filter" else "right")
     for r in rows:
         if r.get("status") == "failed":
-            t.add_row(r["filter"], "failed", "", "", "", r["reason"][:60])
+            t.add_row(r["filter"], "failed", *[""] * (len(cols) - 3), r["reason"][:60])
             continue
-        t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}",
+        mid = (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ()
+        t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
                   f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
     Console().print(t)
 
@@ -172,7 +176,7 @@ def cmd_bench(args) -> int:
 
     report = run_bench(filters=_filters(args.filters), sizes=[int(s) for s in args.sizes.split(",")],
                        dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
-                       threads=args.threads, budget=args.budget)
+                       threads=args.threads, budget=args.budget, analysis_only=args.analysis_only)
     path = Path(args.json)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(report, indent=1))
@@ -232,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", type=int, default=None, help="online budget level (default: each filter's own)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--analysis-only", action="store_true",
+                   help="also run each filter from reference priors (error of the analysis map alone)")
     p.set_defaults(func=cmd_bench)
     p = sub.add_parser("plot", help="figures from stored records in DIR")
     p.add_argument("dir")

@@ -76,13 +76,19 @@ def simulate_observations(model: StateSpaceModel, n_steps: int, seed: int) -> tu
 
 def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: int | None = None,
         seed: int = 0, *, reference: Any = True, reference_size: int | None = None, cache: bool = True,
-        keep_particles: bool = True, progress: Callable[[int, int], None] | None = None) -> RunResult:
+        keep_particles: bool = True, progress: Callable[[int, int], None] | None = None,
+        prior: str = "filter") -> RunResult:
     """Run ``flt`` on ``model`` for ``n_steps`` analysis steps and score it against the reference.
 
     ``reference``: True (compute or load from the cache), a precomputed
     :class:`genfilter.reference.Reference` for these observations, or False (no error/floor:
     NaN). ``progress(step, n_steps)`` is called after each analysis step. The filter is reset
     first, so a run always starts with a spin-up.
+
+    ``prior="reference"`` is a diagnostic: every forecast starts from ``n_particles`` fresh joint
+    draws of the *reference* analysis at the previous step (the initial law at the first), so the
+    error measures the analysis map alone, without the compounding of the filter's own past errors
+    through its forecast ensemble (``"filter"``, the default, is the ordinary cycle).
     """
     if not isinstance(model, StateSpaceModel):
         raise ValueError(f"model must be a genfilter StateSpaceModel, got {type(model).__name__}")
@@ -94,6 +100,10 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
     n_particles, n_steps = int(n_particles), int(n_steps)
+    if prior not in ("filter", "reference"):
+        raise ValueError(f"prior must be 'filter' or 'reference', got {prior!r}")
+    if prior == "reference" and not reference:
+        raise ValueError("prior='reference' needs a reference (reference=False given)")
     if flt.requires_likelihood and not model.has_likelihood:
         raise ValueError(f"filter {flt.name!r} needs a model with log_likelihood; {model.name!r} has none")
 
@@ -104,6 +114,9 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
         reference = refmod.compute(model, obs, size=reference_size, seed=seed, cache=cache)
     elif reference is not False and reference is not None and reference.n_steps < n_steps:
         raise ValueError(f"reference covers {reference.n_steps} steps, the run needs {n_steps}")
+    if prior == "reference" and n_particles > reference.samples.shape[1]:
+        raise ValueError(f"prior='reference' draws the forecast from the reference's joint sample of "
+                         f"{reference.samples.shape[1]} particles; n_particles = {n_particles} is larger")
 
     ll = model.log_likelihood if model.has_likelihood else None
     flt.reset()
@@ -113,6 +126,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
         particles[0] = x
     err, flo, sec, rm, sp = (np.full(n_steps, np.nan) for _ in range(5))
     for t in range(n_steps):
+        if prior == "reference" and t > 0:
+            x = reference.joint_draw(t - 1, n_particles, rngs["spare"])
         x = model.transition(x, rngs["ensemble"])
         y = model.observe(x, rngs["ensemble"])
         t0 = time.perf_counter()
@@ -130,5 +145,6 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                      floor=flo, seconds=sec, rmse=rm, spread=sp, truth=truth, observations=obs,
                      particles=particles, reference=reference or None,
                      info={"filter": repr(flt), "model": model.config(), "device": getattr(flt, "device", "cpu"),
+                           "prior": prior,
                            "reference": None if not reference else
                            {"method": reference.method, "size": reference.size}})
