@@ -7,9 +7,9 @@ import pytest
 import genfilter as gf
 from genfilter.cli import main
 from genfilter.experiment.run import simulate_observations
-from genfilter.params import Params
 from genfilter.experiment.spec import RunSpec, execute
 from genfilter.experiment.store import ResultStore, config_hash
+from genfilter.params import Params
 
 
 @pytest.fixture(autouse=True)

@@ -40,6 +40,7 @@ from torch import nn
 
 from .. import nn as gnn
 from ..integrate import odeint, sdeint
+from ..nn.mlp import ACTIVATIONS
 from ..params import param
 from .learned import LearnedFilter, TrainingParams
 
@@ -77,7 +78,7 @@ class InterpolantParams(TrainingParams):
     # spinup_iters 2000, online_iters 64, lr 1e-3, online_lr 1e-4, batch 256: the TrainingParams defaults
     width: int = param(64, lo=4, hi=4096, doc="width of the residual MLP")
     depth: int = param(2, lo=0, hi=32, doc="number of residual blocks")
-    act: str = param("silu", choices=("silu", "gelu", "tanh", "relu", "elu", "softplus"), doc="activation")
+    act: str = param("silu", choices=tuple(ACTIVATIONS), doc="activation")
     layernorm: bool = param(False, doc="pre-norm LayerNorm in the residual blocks")
     time_dim: int = param(16, lo=2, hi=512, doc="size of the sinusoidal time embedding (even)")
     time_scale: float = param(20.0, lo=1e-3, hi=1e4, doc="highest angular frequency of the time embedding")
