@@ -10,6 +10,14 @@ sys.path.insert(0, os.path.dirname(__file__))  # for `import helpers`
 torch.set_num_threads(1)
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """The CLI sets PyTorch's threads to all cores by default: restore one after every test, or the
+    tests that follow a CLI test run oversubscribed (2-5x slower on 2 cores)."""
+    yield
+    torch.set_num_threads(1)
+
+
 @pytest.fixture
 def rng():
     import numpy as np

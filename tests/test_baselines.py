@@ -1,9 +1,8 @@
-"""EnKF and SIR against the exact Kalman filter, and the resampling schemes."""
+"""EnKF and SIR against the exact Kalman filter (the resampling schemes: test_resampling.py)."""
 import numpy as np
 import pytest
 
 import genfilter as gf
-from genfilter.resampling import SCHEMES, resample
 
 from helpers import kalman_run
 
@@ -60,24 +59,6 @@ def test_sir_needs_a_likelihood():
     flt = gf.filters.make("sir")
     with pytest.raises(ValueError, match="log_likelihood"):
         flt.assimilate(np.zeros((5, 1)), np.zeros((5, 1)), np.zeros(1))
-
-
-@pytest.mark.parametrize("scheme", sorted(SCHEMES))
-def test_resampling_is_unbiased(scheme):
-    """Average offspring counts equal N w_i (catches an off-by-one in the inverse CDF)."""
-    w = np.array([0.05, 0.5, 0.2, 0.25])
-    rng = np.random.default_rng(0)
-    counts = np.mean([np.bincount(resample(w, 1000, rng, scheme), minlength=4) for _ in range(200)], axis=0)
-    np.testing.assert_allclose(counts / 1000, w, atol=0.005)
-
-
-def test_low_variance_schemes_keep_counts_near_expectation():
-    """Systematic, stratified and residual give floor/ceil(N w_i) counts, multinomial does not."""
-    w = np.full(100, 0.01)
-    rng = np.random.default_rng(1)
-    for scheme in ("systematic", "residual"):
-        assert np.all(np.bincount(resample(w, 100, rng, scheme), minlength=100) == 1)
-    assert np.any(np.bincount(resample(w, 100, rng, "multinomial"), minlength=100) != 1)
 
 
 def test_unknown_scheme_and_degenerate_weights():

@@ -70,7 +70,7 @@ def _sde(eps, lam, drift_kind, method="euler-maruyama", steps=500, n=40_000, see
     if drift_kind == "corrected":      # b − (λ²γ/2) η  (= b + (λ²γ²/2) score)
         def drift(t, x):
             return b(t, x) - 0.5 * lam**2 * gam(t) * eta(t, x)
-    elif drift_kind == "printed":      # the paper's eq. (sifsde) as printed: b + (λ²γ²/2) η
+    elif drift_kind == "printed":      # the paper's eq:sifsde as printed: b + (λ²γ²/2) η
         def drift(t, x):
             return b(t, x) + 0.5 * lam**2 * gam(t) ** 2 * eta(t, x)
     else:

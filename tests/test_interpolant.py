@@ -1,18 +1,23 @@
 """FMF, SIF-ODE and SIF-SDE (genfilter.filters.interpolant) on problems with exact posteriors.
 
-Iteration counts are reduced through overrides so the file runs in about a minute on 2 cores;
-tolerances are stated as multiples of Monte Carlo standard errors or of the sampling floor.
+Iteration counts are reduced through overrides so the default selection runs in about a minute
+on 2 cores (the seed-averaged tests are marked ``benchmark``); tolerances are stated as multiples
+of Monte Carlo standard errors or of the sampling floor. The SDE drift and the ODE path are also
+checked on exact Gaussian fields, without training.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 import torch
 from helpers import kalman_run, small_linear_model, static_analysis, static_error
+from scipy import special
 
 import genfilter as gf
 from genfilter import problems
-from genfilter.filters.interpolant import FMF, SIFODE, SIFSDE
+from genfilter.filters.interpolant import FMF, SIFODE, SIFSDE, gamma, gamma_dot
 
 NAMES = ("fmf", "sif-ode", "sif-sde")
 FAST = {"spinup_iters": 800, "online_iters": 32, "lr": 2e-3}
@@ -44,58 +49,142 @@ def test_registry_and_member_defaults():
     assert gf.filters.make("fmf", budget=4).params.online_iters == 4 * FMF.online_iters_per_level
 
 
+class ExactGaussianFields(torch.nn.Module):
+    """The exact velocity b and denoiser η (notes §3.4) of the interpolant from the prior N(0, 1) to
+    the posterior N(y/(1+g²), g²/(1+g²)) of ``GaussianProblem``, called as the filter's net is."""
+
+    def __init__(self, eps: float, g: float) -> None:
+        super().__init__()
+        self.eps, self.g2 = eps, g * g
+
+    def forward(self, x, y, tau, need_eta=True):
+        t, eps = float(tau), self.eps
+        m1, v1 = y / (1 + self.g2), self.g2 / (1 + self.g2)
+        var = (1 - t) ** 2 + t * t * v1 + eps * eps * t * (1 - t)
+        dx = x - t * m1
+        b = m1 + (t * v1 - (1 - t) + 0.5 * eps * eps * (1 - 2 * t)) / var * dx
+        return b, (gamma(t, eps) / var * dx if need_eta else None)
+
+
+def _exact_transport(name, n, seed=0, **kw):
+    """The filter's own transport (its defaults: Heun, 5 steps) on the exact fields, from n prior
+    quantiles at y_obs = 1: returns (analysis, exact posterior mean, variance)."""
+    prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
+    flt = gf.filters.make(name, seed=seed, **kw)
+    flt.net, flt.ema = ExactGaussianFields(flt.params.eps, prob.gamma), None
+    u = (np.arange(n) + 0.5) / n
+    x = torch.tensor(math.sqrt(2) * special.erfinv(2 * u - 1))[:, None]
+    xa = flt.transport(x, None, torch.tensor([[prob.y_obs]], dtype=torch.float64))
+    return xa[:, 0].numpy(), *prob.posterior_moments()
+
+
+@pytest.mark.parametrize("lam", [1.0, 2.0])
+def test_sde_transport_with_exact_fields_hits_posterior(lam):
+    """SIF-SDE's transport at its defaults (ε = 0.5, Heun, 5 steps) on the exact Gaussian fields
+    lands on N(0.8, 0.2): mean within 0.01, variance within 5 % (measured +2.0 % at λ = 1 and −1.9 %
+    at λ = 2, the 5-step bias; 2·10⁵ paths, Monte Carlo error 0.3 %). The paper's printed drift
+    b + (λ²γ²/2)η gives +17 % (λ = 1) and +61 % (λ = 2), a flipped correction +28 % and +120 %, γ²
+    instead of γ +11 % and +34 %, no correction +14 % and +46 %: each fails."""
+    xa, mean, var = _exact_transport("sif-sde", 200_000, lam=lam)
+    assert abs(xa.mean() - mean) < 0.01, xa.mean()
+    assert abs(xa.var() / var - 1) < 0.05, xa.var() / var
+
+
+@pytest.mark.parametrize("name", ["fmf", "sif-ode"])
+def test_ode_transport_with_exact_fields_hits_posterior(name):
+    """FMF's and SIF-ODE's transport at their defaults on the exact fields: deterministic (prior
+    quantiles), mean within 0.005 and variance within 5 % of N(0.8, 0.2) (measured +2.4 % and
+    +3.4 %, Heun's 5-step bias). Catches a wrong head, time grid or stepper in the ODE path."""
+    xa, mean, var = _exact_transport(name, 20_000)
+    assert abs(xa.mean() - mean) < 0.005, xa.mean()
+    assert abs(xa.var() / var - 1) < 0.05, xa.var() / var
+
+
+def test_gamma_dot_is_the_derivative_of_gamma():
+    """γ̇ matches a central finite difference of γ on (0, 1), γ vanishes at both ends, and the float
+    and tensor forms of γ agree. Catches a wrong factor in the training target's γ̇ Z term."""
+    tau = torch.linspace(0.01, 0.99, 99, dtype=torch.float64)
+    for eps in (0.5, 2.0):
+        h = 1e-6
+        fd = (gamma(tau + h, eps) - gamma(tau - h, eps)) / (2 * h)
+        assert torch.allclose(gamma_dot(tau, eps), fd, rtol=1e-6, atol=1e-8)
+        assert gamma(0.0, eps) == 0.0 and gamma(1.0, eps) == 0.0
+        assert gamma(0.3, eps) == pytest.approx(float(gamma(torch.tensor(0.3, dtype=torch.float64), eps)))
+        assert gamma(0.5, eps) == pytest.approx(eps / 2)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_static_gaussian_posterior_moments(name):
     """X ~ N(0,1), Y = X + 0.5 W, y_obs = 1: posterior N(0.8, 0.2). With N = 2000 the Monte
-    Carlo std error of the mean is 0.01 and of the variance 0.006; we allow the mean within 0.06
-    and the variance within 25 %. Catches a wrong conditioning (x̄ paired with its own y gives
-    the prior), a wrong interpolant/target, or an SDE drift that widens the posterior."""
+    Carlo std error of the mean is 0.01 and of the variance 3 %; we allow the mean within 0.04 and
+    the variance within 10 % (measured over seeds 1-3: mean 0.774-0.811, variance −3 % to +6 %).
+    Catches a wrong conditioning (x̄ paired with its own y gives the prior), a wrong
+    interpolant/target, or an SDE drift that widens the posterior (the printed one: +17 %)."""
     prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
     xa = static_analysis(make(name), prob, 2000, seed=1)
     mean, var = prob.posterior_moments()
-    assert abs(xa.mean() - mean) < 0.06, xa.mean()
-    assert abs(xa.var() / var - 1) < 0.25, xa.var()
+    assert abs(xa.mean() - mean) < 0.04, xa.mean()
+    assert abs(xa.var() / var - 1) < 0.10, xa.var() / var
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_static_bimodal_both_modes_and_near_floor(name):
-    """X ~ N(0,1), Y = X²/2 + 0.4 W, y_obs = 1: symmetric bimodal posterior. Both modes must be
-    populated (mass on each side of 0 in [0.4, 0.6]) and aa-SW2 within 3× the sampling floor at
-    N = 2000 (measured 1.4-1.6× on this data; data sets whose empirical mode masses are off by
-    0.03 reach 3×, which any analysis of that empirical prior inherits). Catches mode collapse and
-    an EnKF-like (unimodal) transport (the EnKF scores about 10× the floor here)."""
+def _bimodal(name, seed):
     prob = problems.BimodalProblem(noise=0.4, y_obs=1.0)
-    err, floor, xa = static_error(make(name, spinup_iters=1200), prob, 2000, seed=3)
-    above = float(np.mean(xa > 0))
+    err, floor, xa = static_error(make(name, seed=seed, spinup_iters=1200), prob, 2000, seed=seed)
+    return err, floor, float(np.mean(xa > 0))
+
+
+def test_static_bimodal_both_modes_and_near_floor():
+    """X ~ N(0,1), Y = X²/2 + 0.4 W, y_obs = 1: symmetric bimodal posterior. FMF must populate both
+    modes (mass on each side of 0 in [0.4, 0.6]) and reach aa-SW2 within 2× the sampling floor at
+    N = 2000 on this data (measured 0.9×). Catches mode collapse and an EnKF-like (unimodal)
+    transport (the EnKF scores about 10× the floor here). All members, averaged: the next test."""
+    err, floor, above = _bimodal("fmf", 3)
     assert 0.4 <= above <= 0.6, above
-    assert err < 3.0 * floor, (err, floor)
+    assert err < 2.0 * floor, (err, floor)
 
 
-@pytest.mark.parametrize("name", ["fmf", "sif-sde"])
+@pytest.mark.benchmark
+@pytest.mark.parametrize("name", NAMES)
+def test_static_bimodal_near_floor_averaged_over_seeds(name):
+    """As above for every member over three seeds (filter and data): both modes populated at each
+    seed, and the mean aa-SW2 within 2.6× the mean floor (measured 1.8-2.1×). One seed alone is
+    too noisy for such a bound: data sets whose empirical mode masses are off by 0.03 reach 3.4×,
+    which any analysis of that empirical prior inherits."""
+    runs = [_bimodal(name, s) for s in (3, 4, 5)]
+    assert all(0.4 <= above <= 0.6 for _, _, above in runs), runs
+    errs, floors = np.array([r[:2] for r in runs]).T
+    assert errs.mean() < 2.6 * floors.mean(), runs
+
+
+@pytest.mark.parametrize("name", ["fmf", pytest.param("sif-sde", marks=pytest.mark.benchmark)])
 def test_linear_gaussian_multistep_near_kalman(name):
     """Eight analyses on a 3-D linear-Gaussian model (2 observed coordinates) with warm-started
-    online training: mean aa-SW2 to the exact Kalman posterior within 3× the sampling floor and
-    ensemble means within 0.3 posterior std. Catches errors that only show after standardisation
-    changes between steps, broken warm starts, or drift that accumulates over time."""
+    online training, for two seeds: mean aa-SW2 to the exact Kalman posterior within 2.5× the
+    mean sampling floor (measured 1.3-1.8× per seed) and ensemble means within 0.15 posterior
+    std (measured at most 0.085). Catches errors that only show after standardisation changes
+    between steps, broken warm starts, or drift that accumulates over time."""
     model = small_linear_model(dim=3, obs_dim=2)
-    errors, floors, mean_err, _ = kalman_run(make(name, online_iters=64), model, n=1500, steps=8, seed=3)
-    assert errors.mean() < 3.0 * floors.mean(), (errors, floors)
-    assert mean_err.max() < 0.3, mean_err
+    runs = [kalman_run(make(name, seed=s, online_iters=64), model, n=1500, steps=8, seed=s) for s in (3, 4)]
+    errors, floors = np.array([r[0] for r in runs]), np.array([r[1] for r in runs])
+    assert errors.mean() < 2.5 * floors.mean(), (errors, floors)
+    assert max(r[2].max() for r in runs) < 0.15, [r[2] for r in runs]
 
 
 def test_sif_with_vanishing_noise_matches_fmf():
     """SIF-ODE with ε = 1e-4 is FMF up to O(ε): same seed and data must give nearly the same
-    particles (mean |Δx| below 5 % of the posterior std). Catches an interpolant or target whose
-    ε → 0 limit is not the FMF linear interpolant, or a random stream that differs between the
-    members (Z is drawn for every member so the limit is continuous)."""
+    particles (mean |Δx| below 1.5 % of the posterior std; measured 0.5 %), while ε = 1 moves them
+    at least 3× as far (measured 4×). Catches an interpolant or target whose ε → 0 limit is not
+    the FMF linear interpolant, or a random stream that differs between the members (Z is drawn
+    for every member so the limit is continuous)."""
     prob = problems.BimodalProblem(noise=0.4, y_obs=1.0)
-    x_f = static_analysis(make("fmf"), prob, 1000, seed=4)
-    x_s = static_analysis(make("sif-ode", eps=1e-4, denoiser_weight=1.0), prob, 1000, seed=4)
-    x_far = static_analysis(make("sif-ode", eps=1.0), prob, 1000, seed=4)
+    short = {"spinup_iters": 300}
+    x_f = static_analysis(make("fmf", **short), prob, 1000, seed=4)
+    x_s = static_analysis(make("sif-ode", eps=1e-4, denoiser_weight=1.0, **short), prob, 1000, seed=4)
+    x_far = static_analysis(make("sif-ode", eps=1.0, **short), prob, 1000, seed=4)
     d_small = np.abs(x_f - x_s).mean() / x_f.std()
     d_far = np.abs(x_f - x_far).mean() / x_f.std()
-    assert d_small < 0.05, d_small
-    assert d_far > 2 * d_small  # the comparison is sensitive: a real ε changes the particles
+    assert d_small < 0.015, d_small
+    assert d_far > 3 * d_small, (d_far, d_small)  # the comparison is sensitive: a real ε moves particles
 
 
 def test_budget_zero_warm_start_and_reset():

@@ -1,7 +1,9 @@
-"""KRF: monotone triangular map (paper eq. 10) and the composed analysis map.
+"""KRF: monotone triangular map (paper ``eq:KRF``) and the composed analysis map (``eq:KRFcomposed``).
 
 Each test names in its docstring the mistake it would catch. Seeds are fixed; tolerances are
 statistical (several standard errors at the sample sizes used) and were checked on other seeds.
+Training budgets are the smallest that keep those margins, so the file runs in well under a
+minute; the runs at the shipped budgets and at N = 10^4 are marked ``benchmark``.
 """
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ from helpers import kalman_run, small_linear_model, static_error
 
 import genfilter as gf
 from genfilter import problems
-from genfilter.filters.krf import InversionError, MonotoneTriangularMap
+from genfilter.errors import InversionError
+from genfilter.nn.monotone import MonotoneTriangularMap
 from genfilter.filters.learned import Standardizer
 
 
@@ -35,20 +38,20 @@ def test_log_derivative_matches_finite_differences_of_inverted_map():
     gen = torch.Generator().manual_seed(1)
     y = torch.randn(200, 2, generator=gen, dtype=torch.float64)
     x = 2.0 * torch.randn(200, 3, generator=gen, dtype=torch.float64)
-    s, der = net(y, x)
+    s, der = net(x, y)
     h = 1e-6
     for k in range(3):
         e = torch.zeros(3, dtype=torch.float64)
         e[k] = h
-        sp, _ = net(y, x + e)
-        sm, _ = net(y, x - e)
+        sp, _ = net(x + e, y)
+        sm, _ = net(x - e, y)
         fd = (sp - sm) / (2 * h)
         assert torch.allclose(fd[:, k], der[:, k], rtol=1e-6, atol=1e-8), (fd[:, k] - der[:, k]).abs().max()
         # triangular: S_j does not depend on x_k for j < k
         assert torch.equal(sp[:, :k], s[:, :k]) and torch.equal(sm[:, :k], s[:, :k])
     assert bool((der > 0).all())
     # the naive slope r(g(x_k)) differs from the derivative of the quadrature map: the test can fail
-    _, u, a = net.context(y, x)
+    _, u, a = net.context(x, y)
     th = torch.tanh(u + net.v * x[..., None])
     naive = torch.nn.functional.softplus(net.b + (th * a).sum(-1)) + net.eps
     assert (naive - der).abs().max() > 1e-3
@@ -62,9 +65,9 @@ def test_inversion_solves_map_to_tolerance():
     y_obs = torch.randn(1, 2, generator=gen, dtype=torch.float64)
     z = 3.0 * torch.randn(500, 3, generator=gen, dtype=torch.float64).clamp(-8 / 3, 8 / 3)
     net = net.float()
-    xa, diag = net.invert(y_obs, z)
+    xa, diag = net.invert(z, y_obs)
     with torch.no_grad():  # the same evaluation as inside the inversion: float32 trunk, float64 head
-        s, _ = net(y_obs, xa, head_dtype=torch.float64)
+        s, _ = net(xa, y_obs, head_dtype=torch.float64)
     assert diag["inversion_residual"] < 1e-6
     assert float((s - z).abs().max()) < 1e-6
     assert max(sum(i) for i in diag["inversion_iters"]) < 60
@@ -75,15 +78,17 @@ def test_inversion_failure_raises():
     net = _random_map(n=2, m=1).float()
     z = torch.linspace(-5.0, 5.0, 20, dtype=torch.float64).reshape(10, 2) + 1e-3
     with pytest.raises(InversionError, match="residual"):
-        net.invert(torch.zeros(1, 1), z, max_iter=1, tol=1e-300)  # below float64 resolution
+        net.invert(z, torch.zeros(1, 1), max_iter=1, tol=1e-300)  # below float64 resolution
 
 
 def test_gaussian_map_and_posterior_moments():
     """Catches a wrong loss (sign, missing log-det, wrong log-det), a wrong y-conditioning or a
     wrong composition: the learned S must be the exact standardising KR map and the analysis
-    must have the exact posterior mean and variance."""
+    must have the exact posterior mean and variance. (600 iterations, seeds 0/1/2: map rms 0.064/
+    0.056/0.084, mean error 0.011/0.002/0.029, variance ratio error 0.08/0.06/0.03, error/floor
+    1.6/2.0/1.7.)"""
     prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
-    flt = gf.filters.make("krf", seed=0, spinup_iters=1500)
+    flt = gf.filters.make("krf", seed=0, spinup_iters=600)
     n = 2000
     err, floor, xa = static_error(flt, prob, n, seed=0)
     # the map, in the filter's standardised coordinates, against the exact map on the bulk
@@ -102,9 +107,10 @@ def test_gaussian_map_and_posterior_moments():
 
 def test_bimodal_posterior_near_floor_with_both_modes():
     """Catches a filter that is unimodal (like EnKF) or misweights the two modes: aa-SW2 within
-    2.5x the sampling floor and 40-60 % of the mass on each side of 0."""
+    2.5x the sampling floor and 40-60 % of the mass on each side of 0. (600 iterations, seeds
+    0/1/2: error/floor 1.7/1.3/2.2, 48 % of the mass above 0, 0.11-0.19x the EnKF's error.)"""
     prob = problems.BimodalProblem(noise=0.4, y_obs=1.0)
-    flt = gf.filters.make("krf", seed=0, spinup_iters=1500)
+    flt = gf.filters.make("krf", seed=0, spinup_iters=600)
     err, floor, xa = static_error(flt, prob, 2000, seed=0)
     assert err < 2.5 * floor, (err, floor)
     assert 0.4 <= np.mean(xa[:, 0] > 0) <= 0.6
@@ -114,13 +120,14 @@ def test_bimodal_posterior_near_floor_with_both_modes():
 
 def test_linear_gaussian_multistep_near_floor_and_gaussian_latent():
     """Catches a broken warm start, a wrong standardisation round trip or a map that stops
-    pushing the joint to N(0, I): over 6 steps in 3-D the error stays within 3.5x the floor with
-    the shipped defaults (measured 2.65x; 2.96x on seed 1) and within 2.5x with the affine (EnKF)
-    part on (measured 1.8x; 3.1x on seed 1: the online refit, not the map, limits it), z = S(Y, X)
-    has mean ~0 and covariance ~I, and every inversion residual is < 1e-6."""
+    pushing the joint to N(0, I): over 6 steps in 3-D (400 spin-up and 16 online iterations) the
+    error stays within 3.5x the floor with the default architecture (measured 1.9x; 2.6x, 1.7x on
+    seeds 1, 2) and within 2.5x with the affine (EnKF) part on (measured 1.8x; 2.5x, 1.3x on seeds
+    1, 2: the online refit, not the map, limits it), z = S(X, Y) has mean ~0 and covariance ~I,
+    and every inversion residual is < 1e-6."""
     model = small_linear_model(dim=3, obs_dim=2)
     for overrides, multiple in (({}, 3.5), ({"affine": True}, 2.5)):
-        flt = gf.filters.make("krf", seed=0, spinup_iters=800, online_iters=32, **overrides)
+        flt = gf.filters.make("krf", seed=0, spinup_iters=400, online_iters=16, **overrides)
         errors, floors, mean_err, _ = kalman_run(flt, model, n=1000, steps=6, seed=0)
         assert np.mean(errors) < multiple * np.mean(floors), (overrides, errors, floors)
         assert np.max(mean_err) < 0.3, mean_err
@@ -191,29 +198,103 @@ def test_inversion_beyond_training_range_continues_linearly_not_flat():
     bounds = (torch.tensor([-3.0]), torch.tensor([3.0]))
     with torch.no_grad():
         net.b.fill_(-30.0)  # slope = softplus(-30) + eps ~ eps = 0.01: flat everywhere
-    flat, _ = net.invert(y, z)
+    flat, _ = net.invert(z, y)
     assert abs(float(flat[0, 0]) + 200.0) < 1e-3  # the failure mode: 200 units out
-    xa, diag = net.invert(y, z, bounds=bounds, tail_slope=1.0)
+    xa, diag = net.invert(z, y, bounds=bounds, tail_slope=1.0)
     s_lo, s_hi = -0.03, 0.03  # S(+-3) of the flat map
     np.testing.assert_allclose(xa[:, 0].numpy(), [-3.0 + (-2.0 - s_lo), 1.0, 3.0 + (2.5 - s_hi)], atol=1e-5)
     assert diag["tail_particles"] == [2]
     with torch.no_grad():
         net.b.fill_(float(np.log(np.expm1(5.0 - net.eps))))  # slope 5: the learned root is the nearer one
-    steep, _ = net.invert(y, z)
-    xa, _ = net.invert(y, z, bounds=(torch.tensor([-0.2]), torch.tensor([0.2])), tail_slope=1.0)
+    steep, _ = net.invert(z, y)
+    xa, _ = net.invert(z, y, bounds=(torch.tensor([-0.2]), torch.tensor([0.2])), tail_slope=1.0)
     np.testing.assert_allclose(xa.numpy(), steep.numpy(), atol=1e-9)
     np.testing.assert_allclose(steep[:, 0].numpy(), z[:, 0].numpy() / 5.0, atol=1e-6)
 
 
+@pytest.mark.benchmark
 def test_quadratic_first_analysis_has_no_far_outliers():
     """Catches the quadratic dim-4 failure: at the first analysis (seed 0, shipped defaults) the
     map conditioned on y_obs and a tail x_<4 is flat below x_4 ~ 0, and without the tail
     continuation particles landed at |x| = 14 (forecast |x| <= 3.7; later steps reached 140+ and
     fed back through the standardisation). Every analysis particle must stay near the forecast
-    range (measured 4.8 with the fix)."""
+    range (measured 4.8 with the fix). About a minute of CPU (the shipped 2000-iteration spin-up;
+    at 500 iterations the map is not yet flat there): the mechanism is tested without training by
+    test_inversion_beyond_training_range_continues_linearly_not_flat."""
     model = gf.models.make("quadratic", dim=4)
     flt = gf.filters.make("krf", seed=0)
     res = gf.run(model, flt, n_particles=1000, n_steps=1, seed=0, reference=False)
     forecast_max = float(np.abs(res.particles[0]).max()) + 1.0  # + transition noise margin
     assert float(np.abs(res.particles[1]).max()) < forecast_max + 2.5, np.abs(res.particles[1]).max(0)
     assert flt.last_inversion["inversion_residual"] < 1e-6
+
+
+def test_tail_continuation_limits_far_reference_targets():
+    """Catches the mechanism of the N = 10^4 blow-up (quadratic, seed 601): a target z_k far in
+    the reference's tail (|z| = 50: S evaluated at an isolated particle it never learned) must
+    not be carried |z| units beyond the data by the linear continuation. With ``tail_z = 6`` it
+    lands where z = +-6 would; targets with |z| <= 6 and roots inside the range are unchanged,
+    ``tail_capped`` counts the limited ones, and ``tail_z = 0`` is the unlimited continuation."""
+    net = MonotoneTriangularMap(1, 1, width=8, depth=1, head_width=4)  # identity network: S(x) = x
+    y = torch.zeros(1, 1)
+    z = torch.tensor([[-50.0], [-4.0], [0.5], [5.0], [50.0]], dtype=torch.float64)
+    bounds = (torch.tensor([-3.0]), torch.tensor([3.0]))
+    free, diag = net.invert(z, y, bounds=bounds, tail_slope=1.0)
+    np.testing.assert_allclose(free[:, 0].numpy(), z[:, 0].numpy(), atol=1e-6)  # 50 units out
+    assert diag["tail_particles"] == [4] and diag["tail_capped"] == [0]
+    xa, diag = net.invert(z, y, bounds=bounds, tail_slope=1.0, tail_z=6.0)
+    np.testing.assert_allclose(xa[:, 0].numpy(), [-6.0, -4.0, 0.5, 5.0, 6.0], atol=1e-6)
+    assert diag["tail_particles"] == [4] and diag["tail_capped"] == [2]
+    with torch.no_grad():  # flat beyond the data (slope eps): the continuation's slope is tail_slope
+        net.b.fill_(-30.0)
+    xa, _ = net.invert(z, y, bounds=bounds, tail_slope=1.0, tail_z=6.0)
+    np.testing.assert_allclose(xa[[0, 4], 0].numpy(), [-3.0 - (6.0 - 0.03), 3.0 + (6.0 - 0.03)], atol=1e-5)
+
+
+def test_filter_limits_targets_of_a_map_that_extrapolates_in_y():
+    """Catches KRF.transport not passing ``tail_z`` (or the training range) to the inversion: a
+    map whose shift grows linearly in y beyond the bulk (c = 10 (y - 3)_+, as the trunk
+    extrapolates at a particle whose own y is far out) gives that particle z ~ 26; it must land
+    where z = 6 would (6.0 standardised), not 26 units out as with ``tail_z = 0``, and no other
+    particle may move."""
+    model = small_linear_model(dim=1, obs_dim=1)
+    rng = np.random.default_rng(4)
+    x = model.sample_initial(300, rng)
+    y = model.observe(x, rng)
+    y[0] = y.mean() + 6.0 * y.std()   # one particle's own observation far out
+
+    def analysis(**overrides):
+        flt = gf.filters.make("krf", seed=0, spinup_iters=0, **overrides)
+        flt.assimilate(x, y, np.zeros(1))  # builds the (identity) network
+        base = flt.net.context
+
+        def extrapolating(xs, ys, k=None):
+            c, u, a = base(xs, ys, k)
+            shift = 10.0 * (ys[:, 0].to(c.dtype) - 3.0).clamp_min(0.0).expand(c.shape[0])
+            return c + (shift if c.dim() == 1 else shift[:, None]), u, a
+        flt.net.context = extrapolating
+        std = flt.standardizer
+        yo = flt.tensor(std.y(np.array([[y.mean()]])))
+        xa = flt.transport(flt.tensor(std.x(x)), flt.tensor(std.y(y)), yo).numpy()
+        return xa, float(std.x(x).max()), flt.last_inversion
+    xa, top, info = analysis()
+    assert info["tail_capped"] == [1] and info["max_abs_z"] > 25
+    assert abs(xa[0, 0] - 6.0) < 1e-6, (xa[0, 0], top)
+    free, _, _ = analysis(tail_z=0.0)
+    assert free[0, 0] > top + 20, free[0, 0]
+    np.testing.assert_allclose(np.delete(xa, 0), np.delete(free, 0))  # nobody else moves
+
+
+@pytest.mark.benchmark
+def test_quadratic_n10000_seed601_does_not_blow_up():
+    """Catches the N = 10^4 blow-up (Reliability, item 12): on the quadratic model (n = 10) with
+    seed 601 KRF was fine for 9 steps, then isolated particles, mapped to z = 16 ... 570 by an
+    untrained extrapolation of the trunk, were carried that far beyond the data by the tail
+    continuation, and through y = x^2 further still each step (aa-SW2 0.85, 1.8, 4.8, 14 at steps
+    11-14, 80 at step 20, |x| up to 8e4; mean 9.6). With ``tail_z`` (measured: mean 0.27, largest
+    0.61 at step 9) every step's error must stay sane. A few minutes of CPU."""
+    model = gf.models.make("quadratic", dim=10)
+    flt = gf.filters.make("krf", seed=601, divergence=0)
+    res = gf.run(model, flt, n_particles=10_000, n_steps=20, seed=601)
+    assert np.mean(res.error) < 0.4 and np.max(res.error) < 1.0, res.error
+    assert np.abs(res.particles).max() < 50, np.abs(res.particles).max()

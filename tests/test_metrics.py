@@ -1,4 +1,4 @@
-"""aa-SW2 (paper eq. 11) against closed forms."""
+"""aa-SW2 (paper ``eq:aasw2``) against closed forms."""
 import numpy as np
 import pytest
 

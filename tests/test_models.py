@@ -83,14 +83,33 @@ def test_models_accept_torch_generators():
     np.testing.assert_array_equal(m.sample_initial(5, g1), m.sample_initial(5, g2))
 
 
-def test_from_functions_builds_a_usable_model(rng):
+def test_from_functions_builds_a_model_that_filters_like_kalman(tmp_path, monkeypatch):
+    """A 1-D linear-Gaussian model from plain functions (x' = x/2 + V, y = x + W): the model calls
+    the given functions with the given generator; a 2000-particle SIR run on it keeps every
+    analysis mean within 6 standard errors sqrt(P/N) (measured up to 2.5) of a hand-written Kalman
+    filter on the run's own observations, its reference (SIR, 2·10⁵ particles) within 0.02 of the
+    Kalman mean and variance, and its mean error within 2× the sampling floor (measured 1.2×). Catches a model that ignores a function or its
+    generator, observations that are not the ones assimilated, or a broken reference."""
+    monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path))
+    trans = lambda x, r: 0.5 * x + r.standard_normal(x.shape)
     model = gf.models.from_functions(
-        dim_x=1, dim_y=1, sample_initial=lambda n, r: r.standard_normal((n, 1)),
-        transition=lambda x, r: 0.5 * x + r.standard_normal(x.shape),
+        dim_x=1, dim_y=1, sample_initial=lambda n, r: r.standard_normal((n, 1)), transition=trans,
         observe=lambda x, r: x + r.standard_normal(x.shape),
         log_likelihood=lambda y, x: -0.5 * np.sum((y[None, :] - x) ** 2, axis=1), n_steps=3)
-    res = gf.run(model, gf.filters.make("sir"), n_particles=500, seed=1)
-    assert res.error.shape == (3,) and np.all(np.isfinite(res.error))
+    x = np.linspace(-1.0, 1.0, 7)[:, None]
+    np.testing.assert_array_equal(model.transition(x, np.random.default_rng(4)), trans(x, np.random.default_rng(4)))
+    np.testing.assert_array_equal(model.log_likelihood(np.array([0.5]), x)[:, None], -0.5 * (0.5 - x) ** 2)
+    n = 2000
+    res = gf.run(model, gf.filters.make("sir", seed=2), n_particles=n, seed=1, reference_size=200_000)
+    assert res.error.shape == res.observations.shape[:1] == (3,) and res.particles.shape == (4, n, 1)
+    m, p = 0.0, 1.0
+    for t, y in enumerate(res.observations[:, 0]):
+        m, p = 0.5 * m, 0.25 * p + 1.0          # predict
+        k = p / (p + 1.0)
+        m, p = m + k * (y - m), (1 - k) * p      # update
+        assert abs(res.particles[t + 1].mean() - m) < 6 * np.sqrt(p / n), (t, res.particles[t + 1].mean(), m)
+        assert abs(res.reference.means[t, 0] - m) < 0.02 and abs(res.reference.covs[t, 0, 0] - p) < 0.02, t
+    assert res.error.mean() < 2.0 * res.floor.mean(), (res.error, res.floor)
 
 
 def test_kalman_recursion_matches_a_brute_force_gaussian_update():

@@ -1,4 +1,5 @@
 """The shared atoms: networks, time embedding, training loop, and the LearnedFilter driver."""
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -6,9 +7,10 @@ import pytest
 import torch
 
 import genfilter as gf
-from genfilter.filters import NonFiniteError
+from genfilter.errors import NonFiniteError
 from genfilter.filters.learned import LearnedFilter, TrainingParams
 from genfilter.nn import EMA, ConditionalNet, OptimConfig, ResMLP, TimeEmbedding, fit, make_optimizer, make_schedule
+from genfilter.nn.mlp import ACTIVATIONS
 from genfilter.params import param
 
 
@@ -26,10 +28,64 @@ def test_time_embedding_separates_nearby_times_and_validates():
         TimeEmbedding(7)
 
 
-def test_conditional_net_broadcasts_one_observation():
+def test_conditional_net_broadcasts_one_observation_and_time():
+    """One observation row and a scalar time give the same values as the rows repeated; the
+    output depends on y and tau; a time-embedded net without tau raises; features/head split the
+    call exactly. Catches a broadcast that pairs the wrong rows or a time input that is ignored."""
+    torch.manual_seed(0)
     net = ConditionalNet(2, 3, 2, width=8, depth=1, time_dim=4, zero_out=False)
-    out = net(torch.randn(5, 2), torch.randn(1, 3), torch.tensor(0.3))
-    assert out.shape == (5, 2)
+    x, y = torch.randn(5, 2), torch.randn(1, 3)
+    out = net(x, y, torch.tensor(0.3))
+    assert torch.equal(out, net(x, y.expand(5, 3), torch.full((5,), 0.3)))
+    assert torch.equal(out, net(x, y, 0.3))
+    for i in range(5):
+        assert torch.allclose(out[i], net(x[i:i + 1], y, 0.3)[0], atol=1e-6)
+    assert (out - net(x, y, 0.6)).abs().min() > 0 and (out - net(x, y + 1, 0.3)).abs().min() > 0
+    assert torch.equal(net.head(net.features(x, y, 0.3)), out)
+    with pytest.raises(ValueError, match="tau"):
+        net(x, y)
+
+
+@pytest.mark.parametrize("act", sorted(ACTIVATIONS))
+@pytest.mark.parametrize("layernorm", [False, True])
+def test_value_and_divergence_match_autograd(act, layernorm):
+    """The closed-form tangent pass gives the network output and the trace of its x-Jacobian
+    (torch.func reference) for every activation, with and without LayerNorm; Hutchinson probes
+    average to it within their standard error; ``ResMLP.jvp`` equals torch.func.jvp for general
+    tangents. Catches a wrong activation derivative, a missing residual/LayerNorm term or the
+    y/time columns leaking into the divergence."""
+    torch.manual_seed(0)
+    net = ConditionalNet(3, 2, 3, width=16, depth=2, act=act, layernorm=layernorm, zero_out=False,
+                         time_dim=4).double()
+    x, y, t = torch.randn(6, 3).double(), torch.randn(6, 2).double(), torch.rand(6).double()
+    out, div = net.value_and_divergence(x, y, t)
+    jac = torch.func.vmap(torch.func.jacrev(lambda a, b, c: net(a[None], b[None], c[None])[0]))(x, y, t)
+    exact = torch.diagonal(jac, dim1=1, dim2=2).sum(-1)
+    assert torch.allclose(out, net(x, y, t), atol=1e-12)
+    assert torch.allclose(div, exact, atol=1e-10), (act, layernorm)
+    probes = torch.randint(0, 2, (6, 4000, 3)).double() * 2 - 1
+    _, est = net.value_and_divergence(x, y, t, probes)
+    scale = jac.pow(2).sum((1, 2)).sqrt()          # Hutchinson std <= |J|_F sqrt(2 / P)
+    assert torch.all((est - exact).abs() < 5 * scale * math.sqrt(2 / 4000) + 1e-6), (act, layernorm)
+    z, v = net.inputs(x, y, t), torch.randn(6, 2, 4).double()   # 2 tangents of the first 4 inputs
+    _, jv = net.net.jvp(z, v)
+    for p in range(2):
+        pad = torch.cat([v[:, p], torch.zeros(6, z.shape[1] - 4).double()], 1)
+        assert torch.allclose(jv[:, p], torch.func.jvp(net.net, (z,), (pad,))[1], atol=1e-10)
+
+
+def test_divergence_of_a_one_layer_net_in_closed_form():
+    """depth 0, tanh: f(x) = W2 tanh(W1 x + c) + d has divergence Σ_ij W2_ij (1 − tanh²)_j W1_ji;
+    a net whose output is not x-sized has no divergence."""
+    torch.manual_seed(1)
+    net = ConditionalNet(2, 1, 2, width=5, depth=0, act="tanh", zero_out=False).double()
+    x, y = torch.randn(4, 2).double(), torch.randn(4, 1).double()
+    w1, w2 = net.net.inp.weight[:, :2], net.net.out.weight
+    slope = 1 - torch.tanh(net.net.inp(net.inputs(x, y))) ** 2          # (4, 5)
+    expect = torch.einsum("ij,bj,ji->b", w2, slope, w1)
+    assert torch.allclose(net.value_and_divergence(x, y)[1], expect, atol=1e-12)
+    with pytest.raises(ValueError, match="out_dim"):
+        ConditionalNet(2, 1, 1).value_and_divergence(x.float(), y.float())
 
 
 def test_fit_minimises_a_regression_loss():
@@ -162,8 +218,18 @@ def test_dimension_change_needs_reset():
         flt.assimilate(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(1))
 
 
-def test_registry_register_and_make():
+@pytest.fixture
+def registry():
+    """The filter registry, restored after the test (register() changes it for the process)."""
+    saved = dict(gf.filters._REGISTRY)
+    yield gf.filters._REGISTRY
+    gf.filters._REGISTRY.clear()
+    gf.filters._REGISTRY.update(saved)
+
+
+def test_registry_register_and_make(registry):
     gf.filters.register("shift", Shift)
+    assert "shift" in registry and "shift" in gf.filters.available()
     assert isinstance(gf.filters.make("shift", budget=1), Shift)
     with pytest.raises(TypeError):
         gf.filters.register("bad", dict)
@@ -183,3 +249,50 @@ def test_ema_warmup_follows_a_short_training_phase():
         plain.update(net)
         warm.update(net)
     assert warm.module.weight.item() > 0.9 and plain.module.weight.item() < 0.1
+
+
+def test_pair_draws_never_pair_a_particle_with_itself_and_are_uniform():
+    """``derangement`` is a permutation without fixed points whose images are uniform over the
+    other particles; ``independent_pairs`` draws distinct joint indices and a source index uniform
+    over the other n − 1. Catches a draw that can return j = i or favours neighbours."""
+    from genfilter.nn import derangement, independent_pairs
+
+    gen = torch.Generator().manual_seed(0)
+    for n in (2, 3, 17):
+        s = derangement(n, gen)
+        assert torch.equal(torch.sort(s).values, torch.arange(n)) and torch.all(s != torch.arange(n))
+    hits = torch.zeros(5, 5)
+    for _ in range(3000):
+        s = derangement(5, gen)
+        hits[torch.arange(5), s] += 1
+        i, j = independent_pairs(5, 3, gen)
+        assert len(set(i.tolist())) == 3 and torch.all(i != j)
+    off = hits[~torch.eye(5, dtype=torch.bool)] / 3000        # each ≈ 1/4, std 0.008
+    assert torch.all(hits.diagonal() == 0) and torch.all((off - 0.25).abs() < 0.04), off
+    i, j = independent_pairs(4, 10_000, gen)                   # size capped at n
+    assert len(i) == 4
+    with pytest.raises(ValueError, match="2 particles"):
+        derangement(1, gen)
+
+
+def test_learned_filters_share_the_parameter_groups():
+    """OTF, the interpolants and SBF declare their architecture and time embedding through the
+    shared groups: same ranges and choices everywhere, the even time_dim check included."""
+    import dataclasses
+
+    from genfilter.filters.learned import NetParams, TimeParams
+
+    net = {f.name: f.metadata for f in dataclasses.fields(NetParams)}
+    times = {f.name: f.metadata for f in dataclasses.fields(TimeParams)}
+    for name in ("otf", "fmf", "sif-ode", "sif-sde", "sbf"):
+        P = gf.filters.get_class(name).Params
+        fields = {f.name: f.metadata for f in dataclasses.fields(P)}
+        assert issubclass(P, NetParams) and issubclass(P, TrainingParams), name
+        for k in net:
+            assert (fields[k]["lo"], fields[k]["hi"], fields[k]["choices"]) == \
+                (net[k]["lo"], net[k]["hi"], net[k]["choices"]), (name, k)
+        if name != "otf":
+            assert issubclass(P, TimeParams), name
+            assert all(fields[k]["lo"] == times[k]["lo"] and fields[k]["hi"] == times[k]["hi"] for k in times)
+            with pytest.raises(ValueError, match="time_dim"):
+                gf.filters.make(name, time_dim=7)

@@ -1,4 +1,4 @@
-"""Tests of the optimal transport filter (OTF, paper eq. 5): exact-map, bimodal, Kalman and
+"""Tests of the optimal transport filter (OTF, paper ``eq:maxmin``): exact-map, bimodal, Kalman and
 training-regime checks. Iteration counts are reduced from the shipped defaults to keep the file
 fast; the tolerances are statistical (a few standard errors at the stated N)."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import genfilter as gf
-from genfilter.filters.base import NonFiniteError
+from genfilter.errors import NonFiniteError
 from genfilter.problems import BimodalProblem, GaussianProblem
 
 from helpers import kalman_run, small_linear_model, static_error
@@ -70,18 +70,23 @@ def test_saddle_value_estimates_half_expected_w2(gaussian_run):
     assert abs(flt.info["saddle"] - exact) < 0.1, flt.info["saddle"]
 
 
+@pytest.mark.benchmark
 def test_bimodal_posterior_both_modes_near_floor():
-    """Static bimodal problem (Y = X²/2 + 0.4 W, y_obs = 1): aa-SW2 to the exact quadrature posterior
-    within 5x the sampling floor at N = 2000 (measured 2.1x), and each mode holds 40-60% of the mass. A filter that
-    collapses to one mode or fills the gap between the modes fails."""
+    """Static bimodal problem (Y = X²/2 + 0.4 W, y_obs = 1), three seeds (filter and data): at each,
+    each mode holds 40-60 % of the mass and the gap |x| < 0.5 less than 8 % (exact: 0.3 %); the mean
+    aa-SW2 to the exact quadrature posterior is within 4.2× the mean sampling floor at N = 2000
+    (measured 3.3×; single seeds range 2.0-4.4×, hence the average). A filter that collapses to
+    one mode or fills the gap between the modes (the EnKF: about 10×) fails."""
     prob = BimodalProblem(noise=0.4, y_obs=1.0)
-    flt = gf.filters.make("otf", seed=0, **FAST)
-    err, floor, xa = static_error(flt, prob, 2000, seed=1)
-    print(f"otf bimodal: aa-SW2 {err:.4f}, floor {floor:.4f}, gap mass {np.mean(np.abs(xa) < 0.5):.3f}")
-    assert err < 5.0 * floor, (err, floor)  # measured 2.1x (0.085 vs 0.041)
-    right = np.mean(xa[:, 0] > 0)
-    assert 0.4 < right < 0.6, right
-    assert np.mean(np.abs(xa[:, 0]) < 0.5) < 0.08  # the exact posterior has ~0.3% there
+    errs, floors = [], []
+    for s in range(3):
+        err, floor, xa = static_error(gf.filters.make("otf", seed=s, **FAST), prob, 2000, seed=s + 1)
+        print(f"otf bimodal seed {s}: aa-SW2 {err:.4f}, floor {floor:.4f}, gap {np.mean(np.abs(xa) < 0.5):.3f}")
+        assert 0.4 < np.mean(xa[:, 0] > 0) < 0.6
+        assert np.mean(np.abs(xa[:, 0]) < 0.5) < 0.08
+        errs.append(err)
+        floors.append(floor)
+    assert np.mean(errs) < 4.2 * np.mean(floors), (errs, floors)
 
 
 def test_enkf_fails_bimodal_problem():
@@ -94,16 +99,23 @@ def test_enkf_fails_bimodal_problem():
     assert np.mean(np.abs(xa[:, 0]) < 0.5) > 0.2
 
 
+@pytest.mark.benchmark
 def test_linear_gaussian_multistep_close_to_kalman():
-    """Five analysis steps on a 3-D linear-Gaussian model (2 observed coordinates): the aa-SW2 to the
-    exact Kalman posterior stays within 4x the sampling floor (measured 3.0x) and the mean error within 0.25
-    posterior standard deviations at every step. Catches drift in warm-started online training."""
+    """Five analysis steps on a 3-D linear-Gaussian model (2 observed coordinates), two seeds: the
+    mean aa-SW2 to the exact Kalman posterior within 3.5× the mean sampling floor (measured 3.0×
+    and 3.1×) and the mean error within 0.2 posterior standard deviations at every step (measured
+    at most 0.15). Catches drift in warm-started online training."""
     model = small_linear_model(dim=3, obs_dim=2)
-    flt = gf.filters.make("otf", seed=0, spinup_iters=200, online_iters=8)
-    errors, floors, mean_err, _ = kalman_run(flt, model, 1000, 5, seed=2)
-    print("otf kalman: errors", errors.round(3), "floors", floors.round(3), "mean err", mean_err.round(3))
-    assert np.mean(errors) < 4.0 * np.mean(floors), (errors, floors)  # measured 3.0x
-    assert np.max(mean_err) < 0.25, mean_err
+    errors, floors, worst = [], [], 0.0
+    for s in range(2):
+        flt = gf.filters.make("otf", seed=s, spinup_iters=200, online_iters=8)
+        e, f, mean_err, _ = kalman_run(flt, model, 1000, 5, seed=s + 2)
+        print("otf kalman: errors", e.round(3), "floors", f.round(3), "mean err", mean_err.round(3))
+        errors.append(e)
+        floors.append(f)
+        worst = max(worst, mean_err.max())
+    assert np.mean(errors) < 3.5 * np.mean(floors), (errors, floors)
+    assert worst < 0.2, worst
 
 
 def _data(seed: int = 0, n: int = 500):
@@ -164,7 +176,7 @@ def test_non_finite_loss_raises():
     def poisoned(n, m):
         build(n, m)
         with torch.no_grad():
-            flt.critic.net.inp.weight[0, 0] = float("nan")
+            next(flt.critic.parameters()).view(-1)[0] = float("nan")
 
     flt.build = poisoned
     with pytest.raises(NonFiniteError, match="otf"):

@@ -82,9 +82,12 @@ def test_kalman_reference_quantiles_are_gaussian():
     np.testing.assert_allclose(ref.quantiles[0, :, 0], expect, atol=1e-12)
 
 
-def test_lorenz_sir_reference_concentrates_on_the_truth():
-    """A 20 000-particle SIR on Lorenz-63 keeps the truth's x3 inside its central 99% band and is
-    symmetric in (x1, x2) early on (the sign ambiguity)."""
+def test_lorenz_sir_reference_concentrates_on_the_truth_and_is_symmetric():
+    """A 20 000-particle SIR on Lorenz-63 keeps the truth's x3 inside its central 99% band, and for
+    the first three steps is symmetric under (x1, x2) -> (-x1, -x2), as the exact posterior is
+    (symmetric prior and dynamics, only x3 observed): each of x1, x2 has 50 ± 5 % of its mass above
+    0, its quantile function is odd (mean |q(u) + q(1-u)| below 0.15 std; measured 0.03-0.08) and
+    its mean within 0.1 std of 0. Catches a reference whose cloud loses one of the two wings."""
     model = gf.models.make("lorenz63")
     truth, obs = model.simulate_truth(5, np.random.default_rng(0))
     ref = sir_reference(model, obs, size=20_000, rng=np.random.default_rng(1), chunk=5000)
@@ -92,6 +95,12 @@ def test_lorenz_sir_reference_concentrates_on_the_truth():
         lo, hi = np.quantile(ref.quantiles[t, :, 2], [0.005, 0.995])
         assert lo < truth[t + 1, 2] < hi
     assert np.all(ref.ess > 10)
+    for t in range(3):
+        q = ref.quantiles[t, :, :2]
+        sd = q.std(0)
+        assert np.all(np.abs((q > 0).mean(0) - 0.5) < 0.05), (t, (q > 0).mean(0))
+        assert np.all(np.abs(q + q[::-1]).mean(0) < 0.15 * sd), (t, np.abs(q + q[::-1]).mean(0) / sd)
+        assert np.all(np.abs(ref.means[t, :2]) < 0.1 * sd), (t, ref.means[t, :2] / sd)
 
 
 def test_reference_cache_roundtrip(tmp_path, monkeypatch):

@@ -6,9 +6,11 @@ import pytest
 
 import genfilter as gf
 from genfilter.cli import main
+from genfilter.experiment.driver import run_specs
 from genfilter.experiment.run import simulate_observations
 from genfilter.experiment.spec import RunSpec, execute
 from genfilter.experiment.store import ResultStore, config_hash
+from genfilter.metrics import aa_sw2, rmse
 from genfilter.params import Params
 
 
@@ -17,15 +19,50 @@ def _cache(tmp_path, monkeypatch):
     monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path / "cache"))
 
 
-def test_run_result_shapes():
+def test_run_result_values_are_the_scores_of_its_own_particles():
+    """Every per-step figure of a run is recomputed from its particles, truth and reference: catches
+    an error scored against the wrong step's reference, a floor of the wrong size, an RMSE against
+    the forecast instead of the analysis, or observations that are not those of the truth."""
     model = gf.models.make("quadratic", dim=4)
     res = gf.run(model, gf.filters.make("enkf"), n_particles=300, n_steps=5, seed=1, reference_size=5000)
-    assert res.error.shape == res.floor.shape == res.seconds.shape == (5,)
+    ref = res.reference
     assert res.particles.shape == (6, 300, 4) and res.truth.shape == (6, 4) and res.observations.shape == (5, 2)
-    assert np.all(res.error > 0) and np.all(res.floor > 0) and np.all(res.seconds >= 0)
+    for t in range(5):
+        xa = res.particles[t + 1]
+        assert res.error[t] == pytest.approx(aa_sw2(xa, ref.quantiles[t]), rel=1e-12)
+        assert res.rmse[t] == pytest.approx(rmse(xa, res.truth[t + 1]), rel=1e-12)
+        # the floor is the error of N exact reference draws: a few times below the EnKF's on this model
+        floors = [aa_sw2(ref.draw(t, 300, np.random.default_rng(k)), ref.quantiles[t]) for k in range(20)]
+        assert abs(res.floor[t] - np.mean(floors)) < 4 * np.std(floors) + 1e-9
+    # y_t = (x1^2, x3^2) + sqrt(0.1) W: residuals of the truth's observations have the noise's size
+    resid = res.observations - res.truth[1:, 0::2] ** 2
+    assert 0.1 < resid.std() < 0.6
+    assert np.all(res.seconds > 0)
     rec = res.to_record()
     json.dumps(rec)
-    assert rec["n_steps"] == 5
+    assert rec["n_steps"] == 5 and rec["summary"]["error"] == pytest.approx(res.error.mean())
+    assert rec["summary"]["paper_ratio"] == pytest.approx(np.mean(res.paper_error) / np.mean(res.paper_floor))
+
+
+def test_assimilate_gives_the_ensembles_of_run_and_handles_missing_steps():
+    """gf.assimilate on the observations gf.run simulated reproduces its ensembles bit for bit; a
+    NaN row is a forecast-only step; a partly missing row is refused."""
+    model = gf.models.make("linear-gaussian", dim=2, obs_dim=1)
+    res = gf.run(model, gf.filters.make("enkf", seed=3), n_particles=400, n_steps=6, seed=3)
+    out = gf.assimilate(model, gf.filters.make("enkf", seed=3), res.observations, n_particles=400, seed=3,
+                        truth=res.truth)
+    np.testing.assert_array_equal(out.particles, res.particles)
+    np.testing.assert_allclose(out.rmse, res.rmse)
+    obs = res.observations.copy()
+    obs[2] = np.nan
+    gap = gf.assimilate(model, gf.filters.make("enkf", seed=3), obs, n_particles=400, seed=3, keep="moments",
+                        forecasts=True)
+    assert gap.particles is None and list(gap.assimilated) == [True, True, False, True, True, True]
+    np.testing.assert_array_equal(gap.mean[3], gap.forecasts[2].mean(0))  # no analysis at the gap
+    assert np.isnan(gap.seconds[2]) and gap.info[2] == {"missing": True}
+    with pytest.raises(ValueError, match="partly missing"):
+        gf.assimilate(gf.models.make("linear-gaussian", dim=2, obs_dim=2), gf.filters.make("enkf"),
+                      np.array([[0.0, np.nan]]), n_particles=10)
 
 
 def test_same_seed_is_bit_identical_and_another_seed_differs():
@@ -78,26 +115,28 @@ def test_unknown_filter_parameter_and_value():
         gf.filters.make("enkf", inflation=0.5)
     with pytest.raises(ValueError, match="seed"):
         gf.filters.make("enkf", seed=-1)
-    with pytest.raises(ValueError, match="CUDA|cuda"):
-        import torch
-        if torch.cuda.is_available():
-            raise ValueError("cuda present: nothing to check")
-        gf.filters.make("enkf", device="cuda")
+    import torch
+    if torch.cuda.is_available():  # on a GPU machine CUDA must work, and a missing index must not
+        assert gf.filters.make("fmf", device="cuda").device == "cuda"
+        with pytest.raises(ValueError, match="cuda:99"):
+            gf.filters.make("fmf", device="cuda:99")
+    else:
+        with pytest.raises(ValueError, match="no CUDA"):
+            gf.filters.make("enkf", device="cuda")
 
 
 def test_store_resumes_and_keeps_failures(tmp_path):
     store = ResultStore(tmp_path)
     spec = RunSpec(model="quadratic", filter="enkf", n_particles=100, n_steps=2, model_params={"dim": 2},
                    reference_size=2000)
-    assert not store.has(spec.config())
-    store.write(spec.config(), execute(spec))
-    assert store.has(spec.config()) and len(list(store.records())) == 1
+    key = spec.key()
+    assert not store.has(key)
+    recs = run_specs([spec], store)
+    assert recs[0]["status"] == "ok" and store.has(key) and len(list(store.records())) == 1
+    assert run_specs([spec], store)[0]["skipped"]
     bad = RunSpec(model="quadratic", filter="enkf", model_params={"dim": 3})
     rec = execute(bad)
     assert rec["status"] == "failed" and "even" in rec["reason"]
-    store.write(bad.config(), rec)
-    assert not store.has(bad.config())  # failed runs are retried on resume
-    assert len(list(store.records(status="failed"))) == 1
     assert config_hash({"a": 1, "b": 2}) == config_hash({"b": 2, "a": 1})
 
 
@@ -129,25 +168,31 @@ def test_cli_bad_input_exits_2_with_one_line(argv, match, capsys):
 
 
 def test_cli_bench_writes_the_design_json(tmp_path):
-    """bench: per filter and N the online/spin-up seconds, errors under both protocols, EnKF ratios."""
+    """bench: per filter and N the online/spin-up seconds, errors under both protocols, EnKF ratios,
+    each the mean over the runs it lists (catches a summary that mixes sizes, filters or priors)."""
     path = tmp_path / "bench.json"
-    assert main(["bench", "--filters", "sir", "--sizes", "200", "--dim", "2", "--steps", "3",
+    assert main(["bench", "--filters", "sir", "--sizes", "200", "--dim", "2", "--steps", "3", "--seeds", "2",
                  "--json", str(path)]) == 0
     rep = json.loads(path.read_text())
     rows = {r["filter"]: r for r in rep["summary"]}
     assert set(rows) == {"enkf", "sir"}  # the EnKF is always run as the timing baseline
-    for r in rows.values():
-        assert r["status"] == "ok" and r["N"] == 200
-        for key in ("online_seconds", "spinup_seconds", "error", "floor", "paper_error", "paper_floor",
-                    "paper_ratio", "online_vs_enkf"):
-            assert np.isfinite(r[key])
+    for name, r in rows.items():
+        runs = [x for x in rep["runs"] if x["filter"] == name]
+        assert r["status"] == "ok" and r["N"] == 200 and r["seeds"] == 2 == len(runs)
+        for key in ("error", "floor", "online_seconds", "spinup_seconds", "paper_error", "paper_floor"):
+            assert r[key] == pytest.approx(np.mean([x["summary"][key] for x in runs]))
+        assert r["paper_ratio"] == pytest.approx(np.mean([x["summary"]["paper_ratio"] for x in runs]))
+        assert r["ratio"] == pytest.approx(r["error"] / r["floor"])
     assert rows["enkf"]["online_vs_enkf"] == pytest.approx(1.0)
+    assert rows["sir"]["online_vs_enkf"] == pytest.approx(rows["sir"]["online_seconds"] / rows["enkf"]["online_seconds"])
     assert rep["machine"]["threads"] >= 1 and rep["config"]["dim"] == 2
     assert "analysis_ratio" not in rows["sir"]
     assert main(["bench", "--filters", "sir", "--sizes", "200", "--dim", "2", "--steps", "3", "--analysis-only",
                  "--json", str(path)]) == 0
-    rows = {r["filter"]: r for r in json.loads(path.read_text())["summary"]}
-    assert rows["sir"]["analysis_ratio"] > 0 and np.isfinite(rows["enkf"]["analysis_ratio"])
+    rep = json.loads(path.read_text())
+    rows = {r["filter"]: r for r in rep["summary"]}
+    alone = [x for x in rep["runs"] if x["filter"] == "sir" and x["spec"]["prior"] == "reference"]
+    assert len(alone) == 1 and rows["sir"]["analysis_ratio"] == pytest.approx(alone[0]["summary"]["paper_ratio"])
 
 
 class _Shift(gf.filters.Filter):

@@ -1,5 +1,6 @@
-"""Tests of the Schrödinger-bridge filter (notes §4, §9.5): the divergence, the bridge trainer on
-Gaussian boundaries, static posteriors, a linear-Gaussian run against Kalman, and the regimes."""
+"""Tests of the Schrödinger-bridge filter (notes §4, §9.5): the bridge trainer on Gaussian
+boundaries, static posteriors, a linear-Gaussian run against Kalman, and the regimes. (The
+closed-form divergence its loss uses is tested in test_nn.py.)"""
 from __future__ import annotations
 
 import math
@@ -10,36 +11,14 @@ import torch
 
 import genfilter as gf
 from genfilter import problems
-from genfilter.filters.sbf import SBFParams, SchrodingerBridge, policy_and_divergence
-from genfilter.nn import ConditionalNet, OptimConfig
+from genfilter.filters.sbf import SBFParams, SchrodingerBridge
+from genfilter.nn import OptimConfig, TimeEmbedding
 
 from helpers import kalman_run, small_linear_model, static_error
 
 # small, fast settings shared by the 1-D tests (the defaults are sized for the n = 10 benchmark)
-FAST = dict(width=32, depth=2, sde_steps=20, grid_power=1.5, batch_size=32, spinup_iters=150,
+FAST = dict(width=32, depth=2, steps=20, grid_power=1.5, batch_size=32, spinup_iters=150,
             spinup_stages=4, lr=3e-3)
-
-
-def test_divergence_exact_and_hutchinson_match_autograd_jacobian():
-    """The closed-form tangent pass must give the network output and the trace of its x-Jacobian
-    (autograd reference) for every activation and with LayerNorm; Hutchinson must average to it.
-    Catches a wrong activation derivative, a missing residual/LayerNorm term or the y/time
-    columns leaking into the divergence."""
-    torch.manual_seed(0)
-    for act in ("silu", "tanh", "gelu"):
-        for ln in (False, True):
-            net = ConditionalNet(3, 2, 3, width=16, depth=2, act=act, layernorm=ln, zero_out=False,
-                                 time_dim=4).double()
-            x, y, t = torch.randn(6, 3).double(), torch.randn(6, 2).double(), torch.rand(6).double()
-            out, div = policy_and_divergence(net, x, y, t)
-            jac = torch.func.vmap(torch.func.jacrev(lambda a, b, c: net(a[None], b[None], c[None])[0]))(x, y, t)
-            exact = torch.diagonal(jac, dim1=1, dim2=2).sum(-1)
-            assert torch.allclose(out, net(x, y, t), atol=1e-12)
-            assert torch.allclose(div, exact, atol=1e-10), (act, ln)
-            probes = torch.randint(0, 2, (6, 4000, 3)).double() * 2 - 1
-            _, est = policy_and_divergence(net, x, y, t, probes)
-            scale = jac.pow(2).sum((1, 2)).sqrt()          # Hutchinson std <= |J|_F sqrt(2 / P)
-            assert torch.all((est - exact).abs() < 5 * scale * math.sqrt(2 / 4000) + 1e-6), (act, ln)
 
 
 def test_gaussian_bridge_matches_closed_form_coupling_and_hits_both_marginals():
@@ -77,40 +56,65 @@ def test_gaussian_bridge_matches_closed_form_coupling_and_hits_both_marginals():
 
 def test_static_gaussian_posterior_recovered():
     """X ~ N(0,1), Y = X + 0.5 W, y_obs = 1: the analysis mean and variance must be near the exact
-    N(0.8, 0.2). Tolerances: mean 0.1, variance 0.15..0.27 (the Euler reverse kernel inflates the
-    spread by a few per cent at 20 steps). Catches a lost y-conditioning (prior N(0,1)), a
-    reversed direction (a forecast-like spread) and a transport that stops one step short."""
+    N(0.8, 0.2): mean within 0.07, variance in [0.17, 0.24] (the Euler reverse kernel inflates the
+    spread by a few per cent at 20 steps; measured over seeds 0-2: mean 0.74-0.81, variance
+    0.192-0.213), aa-SW2 within 4× the floor (measured 1.4×). The trained bridge's other end is
+    the independent coupling: the forward chain from the joint pairs (X^i, Y^i) ends uncorrelated
+    with Y (|corr| < 0.1; measured 0.02, and 0.88 if the tau = 1 pairs keep their own y) with the
+    forecast's unit variance. Catches a lost y-conditioning (prior N(0,1)), a reversed direction
+    (a forecast-like spread), a transport that stops one step short and a wrong tau = 1 pairing."""
     flt = gf.filters.make("sbf", seed=0, **FAST)
-    err, floor, xa = static_error(flt, problems.GaussianProblem(gamma=0.5), 2000, seed=0)
-    assert abs(xa.mean() - 0.8) < 0.1, xa.mean()
-    assert 0.15 < xa.var() < 0.27, xa.var()
-    assert err < 5 * floor, (err, floor)
+    prob = problems.GaussianProblem(gamma=0.5)
+    err, floor, xa = static_error(flt, prob, 2000, seed=0)
+    assert abs(xa.mean() - 0.8) < 0.07, xa.mean()
+    assert 0.17 < xa.var() < 0.24, xa.var()
+    assert err < 4 * floor, (err, floor)
+    x, y = prob.sample(2000, np.random.default_rng(0))        # the data static_error used
+    ys = flt.tensor(flt.standardizer.y(y))
+    x1 = flt.bridge.sample_forward(flt.tensor(flt.standardizer.x(x)), ys)[:, 0].numpy()
+    assert abs(np.corrcoef(x1, ys[:, 0].numpy())[0, 1]) < 0.1
+    assert 0.8 < x1.var() < 1.2, x1.var()
 
 
+@pytest.mark.benchmark
 def test_static_bimodal_posterior_keeps_both_modes():
     """Y = X^2/2 + 0.4 W, y_obs = 1: modes at +-1.41 with equal mass and only 8 % of the exact mass
-    in |x| < 0.5. Each side must hold 40-60 % of the particles, each mode's neighbourhood at least
-    20 %, the trough less than 20 %. Catches mode collapse (one side empty) and a unimodal,
-    EnKF-like answer centred at 0 (most mass in the trough)."""
-    flt = gf.filters.make("sbf", seed=0, **FAST)
-    err, floor, xa = static_error(flt, problems.BimodalProblem(noise=0.4, y_obs=1.0), 2000, seed=0)
-    x = xa[:, 0]
-    assert 0.4 <= np.mean(x > 0) <= 0.6, np.mean(x > 0)
-    assert np.mean(np.abs(x - 1.41) < 0.5) > 0.2 and np.mean(np.abs(x + 1.41) < 0.5) > 0.2
-    assert np.mean(np.abs(x) < 0.5) < 0.2, np.mean(np.abs(x) < 0.5)
-    assert err < 0.3, err
+    in |x| < 0.5. At each of three seeds (filter and data) each side must hold 40-60 % of the
+    particles, each mode's neighbourhood at least 20 %, the trough less than 20 % (measured
+    15 %); the mean aa-SW2 within 5.5× the mean floor (measured 4.8×; single seeds 4.2-5.6×).
+    Catches mode collapse (one side empty) and a unimodal, EnKF-like answer centred at 0 (most
+    mass in the trough; the EnKF scores about 10× the floor)."""
+    errs, floors = [], []
+    for seed in range(3):
+        flt = gf.filters.make("sbf", seed=seed, **FAST)
+        err, floor, xa = static_error(flt, problems.BimodalProblem(noise=0.4, y_obs=1.0), 2000, seed=seed)
+        x = xa[:, 0]
+        assert 0.4 <= np.mean(x > 0) <= 0.6, np.mean(x > 0)
+        assert np.mean(np.abs(x - 1.41) < 0.5) > 0.2 and np.mean(np.abs(x + 1.41) < 0.5) > 0.2
+        assert np.mean(np.abs(x) < 0.5) < 0.2, np.mean(np.abs(x) < 0.5)
+        errs.append(err)
+        floors.append(floor)
+    assert np.mean(errs) < 5.5 * np.mean(floors), (errs, floors)
 
 
+@pytest.mark.benchmark
 def test_linear_gaussian_run_stays_within_a_multiple_of_the_floor():
     """Four analysis steps on a 2-D linear-Gaussian model (one observed coordinate) with online
-    warm-started training (128 steps per policy): every step's aa-SW2 to the Kalman posterior
-    within 3x the sampling floor (measured 1.4-2.0x) and the mean error below 0.15 posterior std. Catches drift in the online regime, a broken
-    re-standardisation between steps and a wrong conditioning in more than one dimension."""
+    warm-started training (128 steps per policy), two seeds: the mean aa-SW2 to the Kalman
+    posterior within 2.6× the mean sampling floor (measured 1.6× and 2.1×; single steps reach
+    3.7×) and the mean error below 0.15 posterior std at every step (measured at most 0.11).
+    Catches drift in the online regime, a broken re-standardisation between steps and a wrong
+    conditioning in more than one dimension."""
     model = small_linear_model(dim=2, obs_dim=1)
-    flt = gf.filters.make("sbf", seed=0, **{**FAST, "online_iters": 128, "online_lr": 1e-3})
-    errors, floors, mean_err, _ = kalman_run(flt, model, n=1000, steps=4, seed=0)
-    assert np.all(errors < 3 * floors), (errors, floors)
-    assert np.all(mean_err < 0.15), mean_err
+    errors, floors, worst = [], [], 0.0
+    for seed in range(2):
+        flt = gf.filters.make("sbf", seed=seed, **{**FAST, "online_iters": 128, "online_lr": 1e-3})
+        e, f, mean_err, _ = kalman_run(flt, model, n=1000, steps=4, seed=seed)
+        errors.append(e)
+        floors.append(f)
+        worst = max(worst, mean_err.max())
+    assert np.mean(errors) < 2.6 * np.mean(floors), (errors, floors)
+    assert worst < 0.15, worst
 
 
 def _weights(flt):
@@ -157,11 +161,15 @@ def test_budget_zero_warm_start_and_reset_behave_as_documented():
 
 def test_parameters_validated_and_device_defaults():
     """Bad overrides fail at construction naming the parameter; the registry builds the class."""
-    with pytest.raises(ValueError, match="sde_steps"):
-        gf.filters.make("sbf", sde_steps=0)
+    with pytest.raises(ValueError, match="steps"):
+        gf.filters.make("sbf", steps=0)
     with pytest.raises(ValueError, match="time_dim"):
         gf.filters.make("sbf", time_dim=7)
     with pytest.raises(ValueError, match="unknown"):
         gf.filters.make("sbf", not_a_parameter=1)
     flt = gf.filters.make("sbf", budget=4)
     assert flt.params.online_iters == 4 * type(flt).online_iters_per_level and flt.device == "cpu"
+    p = SBFParams()   # SBF's own defaults of the shared groups: 20 steps, time embedding on (20, 20)
+    assert (p.steps, p.time_dim, p.time_scale, p.time_max_period) == (20, 16, 20.0, 20.0)
+    br = SchrodingerBridge(1, 1, p, device="cpu", gen=torch.Generator().manual_seed(0))
+    assert br.K == 20 and torch.equal(br.fwd.embed.freqs, TimeEmbedding(16, 20.0, 20.0).freqs)

@@ -6,9 +6,9 @@
     res = gf.run(model, flt, n_particles=1000, n_steps=20, seed=0)
     res.error, res.floor, res.seconds
 """
-from . import filters, metrics, models, problems, reference
-from .experiment.run import RunResult, run
+from ._version import __version__
+from . import experiment, filters, metrics, models, problems, reference
+from .experiment.run import AssimilationResult, RunResult, assimilate, run
 
-__version__ = "0.1.0"
-__all__ = ["models", "filters", "metrics", "problems", "reference", "run", "RunResult", "__version__"]
+__all__ = ["models", "filters", "metrics", "problems", "reference", "run", "RunResult", "assimilate", "AssimilationResult", "experiment", "__version__"]
 

@@ -1,24 +1,48 @@
-"""The ``genfilter`` command (DESIGN §3): run, compare, bench, plot.
+"""The ``genfilter`` command (DESIGN §3): run, compare, bench, sweep, reproduce, assimilate, plot.
 
-Every command prints a progress bar on long work, writes JSON records and human-readable output
-(a table, PNG figures) and exits with status 2 and a one-line reason on bad input.
+The CLI only parses, validates and prints: every run goes through the one driver
+(:mod:`genfilter.experiment.driver`), which writes each record the moment its run ends. Every
+bad input is one line on stderr and exit status 2, before any expensive work (reference,
+training); a run that fails is a stored record and exit status 1.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
 
 
 class UsageError(ValueError):
     """Bad command-line input: reported in one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump) and exit status 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        sub = self.prog.split()[-1]
+        raise UsageError(message if sub == "genfilter" else f"{sub}: {message}")
+
+
 # -- argument helpers ---------------------------------------------------------------------------------
+def _at_least(lo: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {value}")
+        return value
+    parse.__name__ = what
+    return parse
+
+
 def _model_params(args) -> dict[str, Any]:
     params: dict[str, Any] = {}
     if getattr(args, "dim", None) is not None:
@@ -53,210 +77,438 @@ def _parse_sets(items: Sequence[str], filters: Sequence[str]) -> dict[str, dict[
                 out[f][key] = parse_value(cls, key, text)
                 used = True
         if not used:
-            raise UsageError(f"--set {item!r}: no selected filter has a parameter {key!r}")
+            known = sorted({p[0] for f in target for p in gff.get_class(f).Params.describe()})
+            raise UsageError(f"--set {item!r}: no selected filter has a parameter {key!r}; "
+                             f"valid keys: {', '.join(known)}")
     return out
 
 
 def _filters(arg: str) -> list[str]:
     from . import filters as gff
 
-    names = gff.available() if arg in ("all", "") else [s.strip() for s in arg.split(",") if s.strip()]
+    if arg.strip() == "all":
+        return gff.available()
+    names = [s.strip() for s in arg.split(",") if s.strip()]
+    if not names:
+        raise UsageError(f"no filter named in {arg!r}; choose from {', '.join(gff.available())} or 'all'")
     for n in names:
         gff.get_class(n)  # raises ValueError for unknown names
+    if len(set(names)) != len(names):
+        raise UsageError(f"a filter is named twice in {arg!r}")
     return names
 
 
-def _progress():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+def _prepare_out(path: Path) -> Path:
+    """Create the output folder and prove it writable, before any work."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out {str(path)!r} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".genfilter-write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"--out {str(path)!r} is not writable: {exc.strerror or exc}") from None
+    return path
 
-    return Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    transient=False)
+
+def _specs(args, names: list[str], tag: str) -> list:
+    from .experiment.spec import RunSpec
+
+    sets = _parse_sets(args.set, names)
+    return [RunSpec(model=args.model, filter=name, n_particles=args.N, n_steps=args.steps, seed=args.seed,
+                    model_params=_model_params(args), filter_params=sets[name], budget=args.budget,
+                    device=args.device, reference_size=args.reference_size, tag=tag) for name in names]
 
 
-def _table(rows: list[dict[str, Any]], title: str):
-    from rich.console import Console
-    from rich.table import Table
+def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
+    from ._console import DriverProgress, progress_bar, warn
+    from ._torch import set_threads
+    from .experiment.driver import prepare, run_specs
+    from .experiment.store import ResultStore
 
-    t = Table(title=title)
-    extra = any("analysis_ratio" in r for r in rows)  # bench --analysis-only
-    cols = ("filter", "aa-SW2", "floor", "error/floor") + (("analysis-only e/f",) if extra else ()) + (
-        "online s/step", "spin-up s")
-    for col in cols:
-        t.add_column(col, justify="left" if col == "filter" else "right")
-    for r in rows:
-        if r.get("status") == "failed":
-            t.add_row(r["filter"], "failed", *[""] * (len(cols) - 3), r["reason"][:60])
-            continue
-        mid = (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ()
-        t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
-                  f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
-    Console().print(t)
+    set_threads(args.threads)
+    prepare(specs)  # every spec resolved (bad --set, --device, sizes) before the reference is computed
+    store = ResultStore(out) if out is not None else None
+    with progress_bar() as prog:
+        records = run_specs(specs, store, workers=args.workers, threads=args.threads, keep=keep,
+                            executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None),
+                            progress=DriverProgress(prog))
+    if store is not None:
+        for path, why in store.problems:
+            warn(f"{path}: {why}; its run was redone")
+    skipped = sum(bool(r.get("skipped")) for r in records)
+    if skipped:
+        warn(f"{skipped} run(s) already stored in {store.runs} were skipped (delete them to rerun)")
+    return records
+
+
+def _rows(records: list[dict]) -> list[dict]:
+    rows = []
+    for r in records:
+        if r["status"] == "ok":
+            rows.append({"filter": r["filter"], "status": "ok", **r["summary"]})
+        else:
+            rows.append({"filter": r["filter"], "status": "failed", "reason": r.get("reason", "")})
+    return rows
+
+
+def _finish(out: Path, records: list[dict], name: str, title: str) -> int:
+    """Table, summary JSON and figures of a run/compare; exit status 1 if any run failed."""
+    from . import plots
+    from ._console import table, warn
+
+    rows = _rows(records)
+    table(rows, title)
+    (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
+    written = [out / "runs", out / f"{name}.json"]
+    ok = [r for r in records if r["status"] == "ok"]
+    results = {r["filter"]: r["result"] for r in ok if "result" in r}
+    if results:
+        written.append(plots.density_over_time(results, out / "density.png"))
+    elif ok:
+        warn("no fresh run to draw densities from (all runs were stored before); density.png not redrawn")
+    if ok:
+        written.append(plots.records_error_over_time(ok, out / "error.png"))
+    warn("wrote " + ", ".join(str(p) for p in written if p.exists()))
+    failed = [r for r in records if r["status"] != "ok"]
+    for r in failed:
+        warn(f"{r['filter']} failed: {r.get('reason', '')}")
+    return 1 if failed else 0
 
 
 # -- commands -----------------------------------------------------------------------------------------
-def _compare_filters(args, names: list[str], title: str) -> tuple[dict, list[dict]]:
-    """Run ``names`` on one shared truth and reference; return results and summary rows."""
-    import genfilter as gf
-    from .experiment.run import simulate_observations
-    from .experiment.spec import set_threads
-
-    set_threads(args.threads)
-    model = gf.models.make(args.model, **_model_params(args))
-    sets = _parse_sets(args.set, names)
-    n_steps = args.steps or model.n_steps
-    truth, obs = simulate_observations(model, n_steps, args.seed)
-    results, rows = {}, []
-    with _progress() as prog:
-        method = gf.reference.method_for(model)
-        units = len(model.block_models() or []) if method == "block-sir" else n_steps
-        task = prog.add_task(f"reference ({method})", total=units if method != "kalman" else 1)
-        ref = gf.reference.compute(model, obs, size=args.reference_size, seed=args.seed,
-                                   progress=lambda k: prog.update(task, completed=k))
-        prog.update(task, completed=prog.tasks[task].total)
-        for name in names:
-            task = prog.add_task(name, total=n_steps)
-            kw = dict(sets[name])
-            if args.budget is not None and name not in ("enkf", "sir"):
-                kw["budget"] = args.budget
-            try:
-                flt = gf.filters.make(name, device=args.device, seed=args.seed, **kw)
-                res = gf.run(model, flt, n_particles=args.N, n_steps=n_steps, seed=args.seed, reference=ref,
-                             progress=lambda k, T, task=task: prog.update(task, completed=k))
-            except (ValueError, FloatingPointError, RuntimeError) as exc:
-                if isinstance(exc, ValueError) and len(names) == 1:
-                    raise
-                rows.append({"filter": name, "status": "failed", "reason": f"{type(exc).__name__}: {exc}"})
-                continue
-            results[name] = res
-            rows.append({"status": "ok", **res.summary()})
-    _table(rows, title)
-    return results, rows
-
-
-def _write_outputs(out: Path, results: dict, rows: list[dict], args, name: str) -> None:
-    from . import plots
-    from .experiment.store import ResultStore
-
-    store = ResultStore(out)
-    for fname, res in results.items():
-        cfg = {"command": name, "model": args.model, "model_params": _model_params(args), "filter": fname,
-               "n_particles": args.N, "n_steps": len(res.error), "seed": args.seed, "budget": args.budget,
-               "set": args.set or []}
-        store.write(cfg, {"status": "ok", **res.to_record()})
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(rows, indent=1))
-    if results:
-        plots.density_over_time(results, out / "density.png")
-        plots.error_over_time(results, out / "error.png")
-    print(f"records in {out / 'runs'}, summary {out / (name + '.json')}, figures {out / 'density.png'}, "
-          f"{out / 'error.png'}", file=sys.stderr)
-
-
 def cmd_run(args) -> int:
     names = _filters(args.filter)
     if len(names) != 1:
         raise UsageError("run takes exactly one --filter (use compare for several)")
-    results, rows = _compare_filters(args, names, f"genfilter run: {args.model}")
-    out = Path(args.out or f"results/run-{args.model}-{names[0]}-N{args.N}-s{args.seed}")
-    _write_outputs(out, results, rows, args, "run")
-    return 0 if results else 1
+    specs = _specs(args, names, "run")
+    out = _prepare_out(Path(args.out or f"results/run-{args.model}-{names[0]}-N{args.N}-s{args.seed}"))
+    records = _run_driver(specs, out, args, keep=True)
+    return _finish(out, records, "run", f"genfilter run: {args.model}")
 
 
 def cmd_compare(args) -> int:
     names = _filters(args.filters)
-    results, rows = _compare_filters(args, names, f"genfilter compare: {args.model}, N = {args.N}")
-    dims = "-d" + "-".join(str(v) for v in _model_params(args).values()) if _model_params(args) else ""
-    out = Path(args.out or f"results/compare-{args.model}{dims}-N{args.N}-s{args.seed}")
-    _write_outputs(out, results, rows, args, "compare")
-    return 0 if results else 1
+    specs = _specs(args, names, "compare")
+    params = _model_params(args)
+    dims = "-d" + "-".join(str(v) for v in params.values()) if params else ""
+    out = _prepare_out(Path(args.out or f"results/compare-{args.model}{dims}-N{args.N}-s{args.seed}"))
+    records = _run_driver(specs, out, args, keep=True)
+    return _finish(out, records, "compare", f"genfilter compare: {args.model}, N = {args.N}")
 
 
 def cmd_bench(args) -> int:
-    from .bench import run_bench
+    from ._console import table, warn
+    from .experiment.bench import bench_specs, summarise
 
-    report = run_bench(filters=_filters(args.filters), sizes=[int(s) for s in args.sizes.split(",")],
-                       dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
-                       threads=args.threads, budget=args.budget, analysis_only=args.analysis_only)
+    names = _filters(args.filters)
+    sizes = []
+    for s in args.sizes.split(","):
+        try:
+            sizes.append(int(s))
+        except ValueError:
+            raise UsageError(f"--sizes expects comma-separated integers, got {args.sizes!r}") from None
+    if not sizes or min(sizes) < 2:
+        raise UsageError(f"--sizes must be integers >= 2, got {args.sizes!r}")
     path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=1))
-    print(f"benchmark written to {path}", file=sys.stderr)
+    if path.is_dir():
+        raise UsageError(f"--json {str(path)!r} is a folder; give a file name")
+    _prepare_out(path.parent if str(path.parent) else Path("."))
+    out = _prepare_out(Path(args.out)) if args.out else None
+    sets = _parse_sets(args.set, sorted(set(names) | {"enkf"}))
+    specs = bench_specs(names, sizes, dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
+                        budget=args.budget, analysis_only=args.analysis_only, filter_params=sets)
+    records = _run_driver(specs, out, args, keep=False)
+    import platform
+
+    import torch
+
+    summary = summarise(records, sizes, names)
+    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                          "torch": torch.__version__, "cpus": os.cpu_count(), "threads": torch.get_num_threads(),
+                          "device": args.device},
+              "config": {"model": "quadratic", "dim": args.dim, "n_steps": args.steps, "sizes": sizes,
+                         "seeds": args.seeds, "budget": args.budget, "analysis_only": args.analysis_only},
+              "summary": summary,
+              "runs": [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")}
+                       for r in records]}
+    from .experiment.bench import PAPER_CODE
+
+    report["paper_code"] = PAPER_CODE
+    path.write_text(json.dumps(report, indent=1, default=str))
+    for n in sizes:
+        table([r for r in summary if r["N"] == n],
+              f"bench: quadratic n={args.dim}, N={n}, {args.seeds} seed(s); paper e/f = the paper code's protocol")
+    warn(f"benchmark written to {path}")
+    return 1 if any(r["status"] != "ok" for r in records) else 0
+
+
+def cmd_sweep(args) -> int:
+    from . import plots
+    from ._console import warn
+    from .experiment.aggregate import aggregate, markdown_table, write_csv
+    from .experiment.reproduce import _x_value
+    from .experiment.sweep import load_sweep
+
+    filters = _filters(args.filters) if args.filters else None
+    sw = load_sweep(args.name, args.profile, seeds=args.seeds, filters=filters)
+    out = _prepare_out(Path(args.out or f"results/sweeps/{sw.name}-{sw.profile}"))
+    specs = sw.specs(device=args.device)
+    records = _run_driver(specs, out, args, keep=False)
+    rows = aggregate(records, lambda r: _x_value(sw, r), x_name=sw.axis)
+    write_csv(rows, out / "table.csv")
+    md = markdown_table(rows, sw.axis)
+    (out / "table.md").write_text(md)
+    print(md)
+    fig_rows = [{"filter": r["filter"], "x": r["online_seconds"] if sw.x_measure == "online_seconds" else r[sw.axis],
+                 "error": r["error"], "error_sem": r["error_sem"], "floor": r["floor"], "seeds": r["seeds"],
+                 "level": r[sw.axis] if sw.axis == "budget" else None} for r in rows if r["seeds"]]
+    if fig_rows:
+        fig = plots.sweep_figure(fig_rows, out / f"{sw.name}.png", x="x", xlabel=sw.x_label, logx=sw.log_x,
+                                 ring_zero=sw.axis == "budget", title=f"{sw.title} ({sw.profile})")
+        warn(f"wrote {out / 'table.md'}, {out / 'table.csv'}, {fig}")
+    failed = [r for r in records if r["status"] != "ok"]
+    if failed:
+        warn(f"{len(failed)} run(s) failed; first: {failed[0]['filter']}: {failed[0].get('reason', '')}")
+    return 1 if failed else 0
+
+
+def cmd_reproduce(args) -> int:
+    from ._console import DriverProgress, progress_bar, warn
+    from ._torch import set_threads
+    from .experiment.driver import prepare
+    from .experiment.reproduce import estimate, plan, reproduce
+
+    filters = _filters(args.filters) if args.filters else None
+    if args.dry_run:
+        for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
+            est = estimate(profile, workers=args.workers, seeds=args.seeds, filters=filters)
+            print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
+                  f"{est['hours_on_2_cores']:.1f} h on 2 cores, {est['core_hours'] / args.workers:.1f} h on "
+                  f"{args.workers} worker(s) (one thread each; measured per-run costs of this machine)")
+            for name, v in est["sweeps"].items():
+                print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
+        return 0
+    out = _prepare_out(Path(args.out or f"results/reproduce-{args.profile}"))
+    set_threads(args.threads)
+    _, specs = plan(args.profile, seeds=args.seeds, filters=filters, device=args.device)
+    prepare(specs)
+    with progress_bar() as prog:
+        path = reproduce(args.profile, out, workers=args.workers, threads=args.threads, executor=args.executor,
+                         scheduler=args.scheduler, seeds=args.seeds, filters=filters, device=args.device,
+                         progress=DriverProgress(prog))
+    warn(f"wrote {path} (figures in {out / 'figures'}, tables in {out / 'tables'})")
     return 0
 
 
 def cmd_plot(args) -> int:
     from . import plots
+    from ._console import warn
     from .experiment.store import ResultStore
 
-    store = ResultStore(args.dir)
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise UsageError(f"{str(folder)!r} is not a folder")
+    store = ResultStore(folder)
     recs = list(store.records())
+    for path, why in store.problems:
+        warn(f"skipped {path}: {why}")
     if not recs:
-        raise UsageError(f"no run records under {Path(args.dir) / 'runs'}")
-    out = plots.records_error_plot(recs, Path(args.dir) / "errors-from-records.png")
-    print(f"figure written to {out}", file=sys.stderr)
+        raise UsageError(f"no successful run records under {folder / 'runs'}")
+    out = plots.records_error_plot(recs, folder / "errors-from-records.png")
+    warn(f"figure written to {out}")
+    return 0
+
+
+def cmd_assimilate(args) -> int:
+    """Filter a recorded observation series: ensembles (NetCDF), a JSON record and a figure."""
+    import re
+    import time
+
+    from . import filters as gff
+    from ._console import progress_bar, warn
+    from ._torch import set_threads
+    from .errors import GenfilterError
+    from .experiment import observations as obsio
+    from .experiment.run import assimilate
+    from .experiment.spec import environment
+
+    names = _filters(args.filter)
+    if len(names) != 1:
+        raise UsageError("assimilate takes exactly one --filter")
+    name = names[0]
+    sets = _parse_sets(args.set, names)[name]
+    if args.budget is not None:
+        if not gff.get_class(name).has_budget:
+            raise UsageError(f"--budget: filter {name!r} has no online budget (learned filters only)")
+        sets["budget"] = args.budget
+    model_params = obsio.parse_params(args.model_param)
+    model = obsio.load_model(args.model, model_params)
+    obsio.observed_coordinates(model)          # a bad declaration fails now, not at the figure
+    series = obsio.read_observations(args.observations, model.dim_y, model_name=model.name)
+    x0 = obsio.read_initial_ensemble(args.x0, args.N, model.dim_x) if args.x0 else None
+    n_particles = len(x0) if x0 is not None else (args.N or 1000)
+    flt = gff.make(name, device=args.device, seed=args.seed, **sets)
+    if flt.requires_likelihood and not model.has_likelihood:
+        raise UsageError(f"filter {name!r} needs a model with log_likelihood; {model.name!r} has none")
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(model.name)).strip("_") or "model"
+    out = _prepare_out(Path(args.out or f"results/assimilate-{safe}-{name}-N{n_particles}-s{args.seed}"))
+    set_threads(args.threads)
+    state = obsio.state_names(model)
+    config = {"model": {"spec": args.model, "params": model_params, "config": model.config()},
+              "filter": {"name": name, "params": flt.params.as_dict()}, "n_particles": n_particles,
+              "seed": args.seed, "keep": args.keep, "device": flt.device,
+              "observations": {"file": str(args.observations), "n_steps": series.n_steps,
+                               "n_missing": int(series.missing.sum()), "components": series.names,
+                               "time": series.time_name},
+              "x0": str(args.x0) if args.x0 else None}
+    t0 = time.perf_counter()
+    try:
+        with progress_bar() as prog:
+            task = prog.add_task(f"{name} N={n_particles}", total=series.n_steps)
+            res = assimilate(model, flt, series.values, n_particles=n_particles, seed=args.seed, x0=x0,
+                             keep=args.keep, progress=lambda t, total: prog.update(task, completed=t))
+    except GenfilterError as exc:   # the filter or the model failed at some step: a record, exit 1
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        rec = out / "assimilate.json"
+        rec.write_text(json.dumps({"status": "failed", "config": config, "reason": reason,
+                                   "failed_step": getattr(flt, "step", None),
+                                   "environment": environment(flt.device, args.threads)}, indent=1, default=str))
+        warn(f"{name} failed: {reason} (record in {rec})")
+        return 1
+    wall = time.perf_counter() - t0
+    ens = obsio.write_ensembles(res, series, out / "ensembles.nc", config=config, names=state)
+    rec = obsio.write_record(res, series, out / "assimilate.json", config=config, names=state,
+                             extra={"wall_seconds": wall, "ensembles": str(ens),
+                                    "environment": environment(flt.device, args.threads)})
+    fig = obsio.density_figure(res, series, out / "density.png", model=model, names=state)
+    warn(f"wrote {ens}, {rec}, {fig} ({series.n_steps} steps, {int(series.missing.sum())} without data, "
+         f"{wall:.1f} s)")
     return 0
 
 
 # -- parser -------------------------------------------------------------------------------------------
-def _common(p: argparse.ArgumentParser, *, model_default: str, dim_default: int | None) -> None:
-    p.add_argument("--model", default=model_default, help="model name (quadratic, lorenz63, lorenz63-euler, "
-                                                          "linear-gaussian)")
-    p.add_argument("--dim", type=int, default=dim_default, help="state dimension (quadratic, linear-gaussian)")
-    p.add_argument("--obs-dim", type=int, default=None, help="observation dimension (linear-gaussian)")
-    p.add_argument("-N", type=int, default=1000, help="ensemble size")
-    p.add_argument("--steps", type=int, default=None, help="analysis steps (default: the model's horizon)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--budget", type=int, default=None, help="online budget level (0, 1, 4, 16)")
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", default="quadratic", help="model name (quadratic, lorenz63, lorenz63-euler, "
+                                                        "linear-gaussian)")
+    p.add_argument("--dim", type=_at_least(1, "dim"), default=None, help="state dimension (quadratic, linear-gaussian)")
+    p.add_argument("--obs-dim", type=_at_least(1, "obs-dim"), default=None, help="observation dimension (linear-gaussian)")
+    p.add_argument("-N", type=_at_least(2, "N"), default=1000, help="ensemble size")
+    p.add_argument("--steps", type=_at_least(1, "steps"), default=None, help="analysis steps (default: the model's)")
+    p.add_argument("--seed", type=_at_least(0, "seed"), default=0)
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (0, 1, 4, 16)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="set a hyper-parameter (filter.key=value for one filter); repeatable")
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
-    p.add_argument("--threads", type=int, default=None, help="PyTorch threads (default: all cores)")
-    p.add_argument("--reference-size", type=int, default=None, help="reference particles (default per model)")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
+    p.add_argument("--reference-size", type=_at_least(2, "reference-size"), default=None,
+                   help="reference particles (default per model)")
     p.add_argument("--out", default=None, help="output folder")
+    _executor(p)
+
+
+def _executor(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", default="local", choices=("local", "dask"),
+                   help="local processes (default) or a Dask cluster")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (default: a "
+                                                     "LocalCluster of --workers processes)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="genfilter", description="Simulation-based filtering with generative models")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="genfilter", description="Simulation-based filtering with generative models")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="one filter, one run: table, JSON record, figures")
-    _common(p, model_default="quadratic", dim_default=None)
+    _common(p)
     p.add_argument("--filter", required=True)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("compare", help="every filter on one truth and reference: table and figures")
-    _common(p, model_default="quadratic", dim_default=None)
+    _common(p)
     p.add_argument("--filters", default="all", help="comma-separated names or 'all'")
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("bench", help="speed/accuracy benchmark on the quadratic model (DESIGN §9)")
     p.add_argument("--json", default="bench.json")
+    p.add_argument("--out", default=None, help="store the run records here (a rerun skips stored runs)")
     p.add_argument("--filters", default="all")
     p.add_argument("--sizes", default="1000,10000", help="ensemble sizes, comma-separated")
-    p.add_argument("--dim", type=int, default=10)
-    p.add_argument("--steps", type=int, default=20)
-    p.add_argument("--seeds", type=int, default=1, help="number of seeds (truths) to average over")
-    p.add_argument("--budget", type=int, default=None, help="online budget level (default: each filter's own)")
+    p.add_argument("--dim", type=_at_least(2, "dim"), default=10)
+    p.add_argument("--steps", type=_at_least(1, "steps"), default=20)
+    p.add_argument("--seeds", type=_at_least(1, "seeds"), default=1, help="number of seeds (truths) to average over")
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (default: each filter's own)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for compare")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
     p.add_argument("--analysis-only", action="store_true",
                    help="also run each filter from reference priors (error of the analysis map alone)")
+    _executor(p)
     p.set_defaults(func=cmd_bench)
+    p = sub.add_parser("sweep", help="one of the paper's sweeps (dim, particles, budget, l63-particles) or a TOML file")
+    p.add_argument("name")
+    p.add_argument("--profile", default="quick", help="quick (a laptop) or paper (the paper's sizes)")
+    p.add_argument("--seeds", type=_at_least(1, "seeds"), default=None, help="override the profile's seed count")
+    p.add_argument("--filters", default=None, help="comma-separated subset of the sweep's filters")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
+    p.add_argument("--out", default=None, help="output folder (default results/sweeps/NAME-PROFILE)")
+    _executor(p)
+    p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("reproduce", help="every figure and table of the paper's §IV (resumable)")
+    p.add_argument("--profile", default=None, help="quick (default; a 2-core laptop) or paper")
+    p.add_argument("--dry-run", action="store_true", help="print run counts and cost estimates only")
+    p.add_argument("--seeds", type=_at_least(1, "seeds"), default=None, help="override every sweep's seed count")
+    p.add_argument("--filters", default=None, help="comma-separated subset of filters")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=2, help="parallel runs (processes)")
+    p.add_argument("--out", default=None, help="output folder (default results/reproduce-PROFILE)")
+    _executor(p)
+    p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("plot", help="figures from stored records in DIR")
     p.add_argument("dir")
     p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("assimilate", help="filter your own observation series: ensembles, record, figure")
+    p.add_argument("--model", required=True, help="a built-in name (quadratic, lorenz63, lorenz63-euler, "
+                   "linear-gaussian), package.module:Class or path/to/file.py:Class (a StateSpaceModel)")
+    p.add_argument("--model-param", action="append", metavar="KEY=VALUE",
+                   help="a constructor argument of the model (int, float, bool, JSON list, else a string); "
+                        "repeatable")
+    p.add_argument("--observations", required=True, metavar="FILE",
+                   help="CSV (header row; optional time or t column), .npy or NetCDF: time x observed "
+                        "components; an empty or NaN row is a step without data")
+    p.add_argument("--filter", required=True)
+    p.add_argument("-N", type=_at_least(2, "N"), default=None, help="ensemble size (default 1000, or --x0's)")
+    p.add_argument("--seed", type=_at_least(0, "seed"), default=0)
+    p.add_argument("--keep", default="all", choices=("all", "moments", "last"),
+                   help="store every ensemble (all), only means and stds (moments) or the last ensemble")
+    p.add_argument("--x0", default=None, metavar="FILE.npy", help="initial ensemble (N, dim_x) instead of the "
+                                                                  "model's initial law")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="set a filter hyper-parameter; repeatable")
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (learned filters)")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")
+    p.add_argument("--out", default=None, help="output folder (default results/assimilate-MODEL-FILTER-NN-sSEED)")
+    p.set_defaults(func=cmd_assimilate)
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if getattr(args, "N", 2) < 2:
-        print("genfilter: error: -N must be >= 2", file=sys.stderr)
-        return 2
     try:
+        args = build_parser().parse_args(argv)
+        if args.command == "reproduce":
+            args.profile_given = args.profile is not None
+            args.profile = args.profile or "quick"
         return args.func(args)
-    except ValueError as exc:  # UsageError included
-        print(f"genfilter: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+    except ValueError as exc:  # UsageError included: bad input, one line
+        print(f"genfilter: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return 2
+    except MemoryError as exc:
+        print(f"genfilter: error: out of memory ({exc}); reduce -N, --dim or --reference-size", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("genfilter: interrupted (stored records are kept)", file=sys.stderr)
+        print("genfilter: interrupted; every finished run is stored, a rerun skips it", file=sys.stderr)
         return 130
 
 

@@ -1,8 +1,9 @@
 """Fixed-step ODE and SDE integrators over artificial time ``tau in [t0, t1]``.
 
-Used by FMF and SIF (``dx = b dtau`` or ``dx = drift dtau + sigma(tau) dW``) and SBF. Each
-stepper is a small final class that declares its order of (strong for SDE, global for ODE)
-accuracy; tests fit the log-log convergence slope against it. Fields are callables
+Used by FMF and SIF (``dx = b dtau`` or ``dx = drift dtau + sigma(tau) dW``); SBF steps its own
+Euler-Maruyama chains on a graded grid (``filters/sbf.py``). Each stepper is a small final class
+that declares its order of (strong for SDE, global for ODE) accuracy; tests fit the log-log
+convergence slope against it. Fields are callables
 ``f(tau, x) -> dx/dtau`` with ``tau`` a Python float, so a network call needs no time tensor
 of its own. Everything runs on whatever device/dtype ``x`` has.
 """

@@ -1,20 +1,19 @@
-"""Error metrics: aa-SW2 (paper eq. 11), the sampling floor, RMSE of the mean, ensemble spread."""
+"""Error metrics: aa-SW2 (paper ``eq:aasw2``), RMSE of the mean, ensemble spread; and trajectory
+regularity (mode switches and path crossings between consecutive analyses, paper ``sec:numerics``).
+
+The sampling floor is aa-SW2 between N reference draws and the reference (computed per step by
+:func:`genfilter.run` with :meth:`genfilter.reference.Reference.draw`)."""
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["aa_sw2", "w2_per_coordinate", "sampling_floor", "rmse", "spread"]
+from ._validate import as_rows, check_array
+
+__all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "truth_switching"]
 
 
 def _as_2d(a, what):
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim == 1:
-        arr = arr[:, None]
-    if arr.ndim != 2 or arr.shape[0] < 1:
-        raise ValueError(f"{what} must be an (N, n) array, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} contains NaN or inf")
-    return arr
+    return check_array(as_rows(a, what), None, what)
 
 
 def w2_per_coordinate(x, ref, ref_weights=None, x_weights=None) -> np.ndarray:
@@ -42,17 +41,8 @@ def w2_per_coordinate(x, ref, ref_weights=None, x_weights=None) -> np.ndarray:
 
 
 def aa_sw2(x, ref, ref_weights=None) -> float:
-    """Axis-aligned sliced W2: the mean over coordinates of the exact 1-D W2 (paper eq. 11)."""
+    """Axis-aligned sliced W2: the mean over coordinates of the exact 1-D W2 (paper ``eq:aasw2``)."""
     return float(np.mean(w2_per_coordinate(x, ref, ref_weights)))
-
-
-def sampling_floor(draw, ref, ref_weights=None, n: int = 1000, rng=None, repeats: int = 1) -> float:
-    """aa-SW2 between ``n`` independent draws from the reference and the reference itself.
-
-    ``draw(n, rng)`` returns n samples from the reference posterior; averaged over ``repeats``.
-    """
-    rng = np.random.default_rng(rng)
-    return float(np.mean([aa_sw2(draw(n, rng), ref, ref_weights) for _ in range(repeats)]))
 
 
 def rmse(x, truth) -> float:
@@ -65,3 +55,94 @@ def spread(x) -> float:
     """Root of the mean ensemble variance over coordinates."""
     x = _as_2d(x, "x")
     return float(np.sqrt(np.mean(x.var(axis=0, ddof=1))))
+
+
+# -- trajectory regularity ------------------------------------------------------------------------------
+# The paper says qualitatively (Lorenz-63, Fig. 1b) that OTF/KRF particles keep their mode from one
+# analysis to the next while FMF/SIF/SBF particles switch and criss-cross; these measure it. Every
+# filter keeps particle identity (particle i of step t+1 descends from particle i of step t), so a
+# particle's path is particles[:, i]. Index 0 is the initial ensemble, which no analysis produced:
+# transitions run between consecutive analyses t -> t+1, t = 1..T-1, giving T-1 values. A
+# coordinate's "mode" is its side of zero: x < 0 or x >= 0.
+def _coords(coords, n: int, what: str) -> list[int]:
+    if coords is None:
+        raise ValueError(f"{what}: coords is None (the model's mode coordinates are unknown); give the "
+                         "coordinate indices whose sign tells the mode")
+    if isinstance(coords, (int, np.integer)) and not isinstance(coords, bool):
+        coords = (coords,)
+    try:
+        out = list(coords)
+    except TypeError:
+        raise ValueError(f"{what}: coords must be a sequence of coordinate indices, got {coords!r}") from None
+    if not out:
+        raise ValueError(f"{what}: coords is empty; give at least one coordinate index")
+    for k in out:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+            raise ValueError(f"{what}: coords must be integers, got {k!r}")
+        if not 0 <= k < n:
+            raise ValueError(f"{what}: coordinate {k} is out of range for a state of dimension {n} "
+                             f"(valid: 0..{n - 1})")
+    if len(set(int(k) for k in out)) != len(out):
+        raise ValueError(f"{what}: coords has repeated indices {out}")
+    return [int(k) for k in out]
+
+
+def _analyses(a, ndim: int, shape: str, what: str) -> np.ndarray:
+    """The analyses (index 1..T) of a trajectory array, after checking its shape and values."""
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a numeric array of shape {shape}") from None
+    if arr.ndim != ndim:
+        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
+    if arr.shape[0] < 3:
+        raise ValueError(f"{what} has {arr.shape[0]} time(s) (initial + {max(arr.shape[0] - 1, 0)} analyses); "
+                         "need the initial time and at least two analyses to compare consecutive analyses")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1))
+        raise ValueError(f"{what} contains NaN or inf at time index(es) {bad[:5].tolist()}")
+    return arr[1:]
+
+
+def mode_switching(particles, coords) -> np.ndarray:
+    """Fraction of (particle, coordinate) pairs that change sign between consecutive analyses.
+
+    ``particles``: (T+1, N, n), index 0 the initial ensemble; ``coords``: indices whose sign tells
+    a particle's mode (a model's ``mode_coordinates``). Returns (T-1,): entry t-1 compares analysis
+    t with analysis t+1, particle i with particle i.
+    """
+    x = _analyses(particles, 3, "(T+1, N, n)", "particles")
+    ks = _coords(coords, x.shape[2], "mode_switching")
+    side = x[:, :, ks] < 0
+    return np.mean(side[1:] != side[:-1], axis=(1, 2))
+
+
+def path_crossings(particles, coords) -> np.ndarray:
+    """Fraction of neighbouring particle paths that cross between consecutive analyses.
+
+    For each coordinate in ``coords`` and each pair of consecutive analyses t, t+1, particles are
+    sorted by their value at t (stable sort: ties keep index order); a neighbouring pair (i, j) in
+    that order, x_t[i] <= x_t[j], has crossed if x_{t+1}[i] > x_{t+1}[j]. The fraction of the N-1
+    pairs that crossed, averaged over ``coords``. Returns (T-1,); needs N >= 2.
+    """
+    x = _analyses(particles, 3, "(T+1, N, n)", "particles")
+    ks = _coords(coords, x.shape[2], "path_crossings")
+    if x.shape[1] < 2:
+        raise ValueError(f"path_crossings needs at least 2 particles, got {x.shape[1]}")
+    out = np.zeros(len(x) - 1)
+    for k in ks:
+        now, nxt = x[:-1, :, k], x[1:, :, k]
+        order = np.argsort(now, axis=1, kind="stable")
+        later = np.take_along_axis(nxt, order, axis=1)
+        out += np.mean(later[:, :-1] > later[:, 1:], axis=1)
+    return out / len(ks)
+
+
+def truth_switching(truth, coords) -> np.ndarray:
+    """Fraction of ``coords`` whose sign changes between consecutive analysis times of the true
+    trajectory ``truth`` (T+1, n), index 0 the initial time. Returns (T-1,), indexed as
+    :func:`mode_switching`: the switching a filter's particles need to follow the truth."""
+    x = _analyses(truth, 2, "(T+1, n)", "truth")
+    ks = _coords(coords, x.shape[1], "truth_switching")
+    side = x[:, ks] < 0
+    return np.mean(side[1:] != side[:-1], axis=1)

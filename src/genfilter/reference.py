@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,13 +23,15 @@ from typing import Callable
 import numpy as np
 from scipy import special
 
+from .errors import ModelOutputError
 from .models.base import StateSpaceModel
 from .resampling import normalise_log_weights, resample
 
 __all__ = ["Reference", "compute", "kalman_reference", "sir_reference", "block_sir_reference",
-           "default_size", "cache_dir"]
+           "default_size", "resolved_size", "check_size", "cache_dir", "fingerprint"]
 
-DEFAULT_SIZES = {"kalman": 100_000, "block-sir": 100_000, "sir": 1_000_000}
+# particles of the Monte-Carlo references (the Kalman reference is exact: its size is 0)
+DEFAULT_SIZES = {"block-sir": 100_000, "sir": 1_000_000}
 
 
 @dataclass
@@ -65,7 +68,7 @@ class Reference:
 
     def save(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
         np.savez_compressed(tmp, method=self.method, size=self.size, quantiles=self.quantiles,
                             samples=self.samples.astype(np.float32), means=self.means, covs=self.covs, ess=self.ess)
         os.replace(tmp, path)
@@ -102,7 +105,7 @@ def _moments(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarra
 
 
 # -- the three methods ----------------------------------------------------------------------------
-def kalman_reference(model, observations: np.ndarray, *, size: int = 100_000, quantiles: int = 10_000,
+def kalman_reference(model, observations: np.ndarray, *, size: int = 0, quantiles: int = 10_000,
                      samples: int = 4_000, rng: np.random.Generator | None = None) -> Reference:
     """Exact Gaussian posteriors of a linear-Gaussian model (needs ``model.kalman``)."""
     rng = np.random.default_rng(rng)
@@ -114,7 +117,7 @@ def kalman_reference(model, observations: np.ndarray, *, size: int = 100_000, qu
     chol = np.linalg.cholesky(covs)
     draws = means[:, None, :] + np.einsum("tij,tsj->tsi", chol, rng.standard_normal((len(means), samples,
                                                                                      model.dim_x)))
-    return Reference("kalman", size, qs, draws, means, covs, np.full(len(means), float(size)))
+    return Reference("kalman", 0, qs, draws, means, covs, np.full(len(means), np.inf))
 
 
 def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int = 1_000_000,
@@ -137,8 +140,20 @@ def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int
     def advance(job):  # one chunk: its own generator, so threads never share random state
         s, seed = job
         g = np.random.default_rng(seed)
-        x[s:s + chunk] = model.transition(x[s:s + chunk], g)
-        logw[s:s + chunk] = model.log_likelihood(y, x[s:s + chunk])
+        part = x[s:s + chunk]
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = np.asarray(model.transition(part, g), dtype=np.float64)
+        if out.shape != part.shape or not np.isfinite(out).all():
+            raise ModelOutputError(f"model {model.name!r}: transition returned "
+                                   + (f"shape {out.shape} for {part.shape}" if out.shape != part.shape
+                                      else "NaN or inf") + f" in the SIR reference at step {t + 1}")
+        x[s:s + chunk] = out
+        lw = np.asarray(model.log_likelihood(y, out), dtype=np.float64)
+        if lw.shape != (len(out),) or np.isnan(lw).any():
+            raise ModelOutputError(f"model {model.name!r}: log_likelihood returned "
+                                   + (f"shape {lw.shape}, expected ({len(out)},)" if lw.shape != (len(out),)
+                                      else "NaN") + f" in the SIR reference at step {t + 1}")
+        logw[s:s + chunk] = lw
 
     with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, len(starts)))) as pool:
         for t, y in enumerate(obs):
@@ -160,7 +175,7 @@ def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int
 def block_sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int = 100_000,
                         quantiles: int = 10_000, samples: int = 4_000, rng: np.random.Generator | None = None,
                         progress: Callable[[int], None] | None = None) -> Reference:
-    """Independent SIR per block (``model.block_models()``), stacked (paper §IV-B).
+    """Independent SIR per block (``model.block_models()``), stacked (paper ``sec:numerics``, the block-wise reference).
 
     Exact up to Monte Carlo when the blocks are independent, and free of the curse of dimension
     that a full SIR suffers. Joint samples of different blocks are independent draws.
@@ -193,17 +208,57 @@ def method_for(model: StateSpaceModel) -> str:
 
 
 def default_size(model: StateSpaceModel) -> int:
-    return DEFAULT_SIZES[method_for(model)]
+    """The default reference size of ``model``'s method (0 for the exact Kalman reference)."""
+    return DEFAULT_SIZES.get(method_for(model), 0)
+
+
+def check_size(model: StateSpaceModel, size: int | None) -> None:
+    """``size`` is None (the default) or an integer >= 2; ``ValueError`` otherwise, before any work."""
+    if size is None:
+        return
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 2:
+        raise ValueError(f"reference size must be an integer >= 2 (or None for the default "
+                         f"{default_size(model)}), got {size!r}")
+
+
+def resolved_size(model: StateSpaceModel, size: int | None) -> int:
+    """The reference size actually used: 0 for Kalman (exact), else ``size`` or the default."""
+    check_size(model, size)
+    method = method_for(model)
+    if method == "kalman":
+        return 0
+    return int(size) if size is not None else DEFAULT_SIZES[method]
 
 
 def cache_dir() -> Path:
     return Path(os.environ.get("GENFILTER_CACHE", Path.home() / ".cache" / "genfilter")) / "references"
 
 
+def fingerprint(model: StateSpaceModel, probe: int = 64) -> str:
+    """A hash of the model's outputs on a fixed probe ensemble: its initial law, one transition, one
+    observation and the log-likelihood, all from fixed seeds. Two models with the same config but
+    different dynamics (a user model whose noise changed) get different fingerprints, so a cached
+    reference is never reused for another model."""
+    h = hashlib.sha256()
+    rng = np.random.default_rng(20240607)
+    with np.errstate(all="ignore"):
+        x0 = np.asarray(model.sample_initial(probe, rng), dtype=np.float64)
+        x1 = np.asarray(model.transition(x0, rng), dtype=np.float64)
+        y1 = np.asarray(model.observe(x1, rng), dtype=np.float64)
+        parts = [x0, x1, y1]
+        if model.has_likelihood:
+            parts.append(np.asarray(model.log_likelihood(y1.reshape(len(x1), -1)[0], x1), dtype=np.float64))
+    for a in parts:
+        h.update(str(a.shape).encode())
+        h.update(np.round(a, 10).tobytes())
+    return h.hexdigest()[:16]
+
+
 def _key(model, observations, method, size, seed, quantiles, samples) -> str:
     h = hashlib.sha256()
-    h.update(json.dumps({"model": model.config(), "method": method, "size": size, "seed": seed,
-                         "q": quantiles, "s": samples, "v": 1}, sort_keys=True, default=str).encode())
+    h.update(json.dumps({"model": model.config(), "fingerprint": fingerprint(model), "method": method,
+                         "size": size, "seed": seed, "q": quantiles, "s": samples, "v": 2},
+                        sort_keys=True, default=str).encode())
     h.update(np.ascontiguousarray(observations, dtype=np.float64).tobytes())
     return h.hexdigest()[:20]
 
@@ -213,15 +268,19 @@ def compute(model: StateSpaceModel, observations: np.ndarray, *, size: int | Non
             progress: Callable[[int], None] | None = None) -> Reference:
     """The reference posterior of ``model`` given ``observations`` (T, m), cached on disk."""
     method = method or method_for(model)
-    size = int(size or DEFAULT_SIZES[method])
-    if size < 2:
-        raise ValueError(f"reference size must be >= 2, got {size}")
-    path = cache_dir() / f"{model.name}-{method}-{_key(model, observations, method, size, seed, quantiles, samples)}.npz"
+    check_size(model, size)
+    if method not in ("kalman", "block-sir", "sir"):
+        raise ValueError(f"unknown reference method {method!r}; choose kalman, block-sir or sir")
+    size = 0 if method == "kalman" else int(size if size is not None else DEFAULT_SIZES[method])
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in model.name)
+    path = cache_dir() / f"{safe}-{method}-{_key(model, observations, method, size, seed, quantiles, samples)}.npz"
     if cache and path.exists():
         try:
-            return Reference.load(path)
-        except (OSError, ValueError, KeyError):
-            path.unlink(missing_ok=True)  # a damaged cache entry is recomputed
+            ref = Reference.load(path)
+            if ref.n_steps == len(observations):
+                return ref
+        except Exception:  # noqa: BLE001 - a truncated or foreign cache entry is recomputed and replaced
+            pass
     rng = np.random.default_rng([seed, 7])
     kw = dict(size=size, quantiles=quantiles, samples=samples, rng=rng)
     if method == "kalman":
@@ -230,8 +289,6 @@ def compute(model: StateSpaceModel, observations: np.ndarray, *, size: int | Non
         ref = block_sir_reference(model, observations, progress=progress, **kw)
     elif method == "sir":
         ref = sir_reference(model, observations, progress=progress, **kw)
-    else:
-        raise ValueError(f"unknown reference method {method!r}; choose kalman, block-sir or sir")
     if cache:
         try:
             ref.save(path)

@@ -1,6 +1,7 @@
-"""Resampling schemes for particle filters (Douc, Cappé & Moulines 2005), all O(N) by inverting
-the cumulative weights at sorted uniforms. Each returns ancestor indices in increasing order,
-so callers that slice the result must shuffle first."""
+"""Resampling schemes for particle filters (Douc, Cappé & Moulines 2005): each inverts the
+cumulative weights at uniforms generated in increasing order (a binary search per draw), so the
+ancestor indices come back in increasing order (residual sorts its two parts together); callers
+that slice the result must shuffle first."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,14 +1,23 @@
 """A run as data: :class:`RunSpec` is the full configuration of one run, and :func:`execute`
-turns it into a JSON-ready record (its figures, or the reason it failed)."""
+turns it into a JSON-ready record (its figures, or the reason it failed).
+
+A record is identified by the hash of :meth:`RunSpec.config`, the *resolved* configuration:
+the model's full parameters, the filter's full hyper-parameters (preset and overrides applied),
+N, steps, seed, prior and the reference's method and size. Version, device and threads are
+stored beside it but not hashed: a CPU and a GPU run of one spec are the same run.
+"""
 from __future__ import annotations
 
-import os
+import platform
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-__all__ = ["RunSpec", "execute", "set_threads"]
+from .._validate import check_int
+from .store import config_hash
+
+__all__ = ["RunSpec", "execute"]
 
 
 @dataclass(frozen=True)
@@ -24,50 +33,120 @@ class RunSpec:
     budget: int | None = None
     device: str = "cpu"
     reference_size: int | None = None
-    tag: str = ""                 # free label, e.g. the sweep it belongs to
+    prior: str = "filter"
+    tag: str = ""                 # free label, e.g. the sweep it belongs to (not hashed)
+    save_particles: bool = False  # also store the ensembles beside the record, for figures (not hashed)
 
-    def config(self) -> dict[str, Any]:
-        """What identifies the run (device excluded: a CPU and a GPU run of one spec are the same run)."""
-        d = asdict(self)
-        d.pop("device")
-        return d
+    def __post_init__(self) -> None:
+        check_int(self.n_particles, "n_particles (-N)", lo=2)
+        check_int(self.seed, "seed", lo=0)
+        if self.n_steps is not None:
+            check_int(self.n_steps, "n_steps (--steps)", lo=1)
+        if self.prior not in ("filter", "reference"):
+            raise ValueError(f"prior must be 'filter' or 'reference', got {self.prior!r}")
 
     def build(self):
-        import genfilter as gf
+        """The model and the filter this spec describes (cheap: no training, no reference)."""
+        from .. import filters, models
 
-        model = gf.models.make(self.model, **self.model_params)
+        model = models.make(self.model, **self.model_params)
         kw = dict(self.filter_params)
-        if self.budget is not None and self.filter not in ("enkf", "sir"):
+        if self.budget is not None and filters.get_class(self.filter).has_budget:
             kw["budget"] = self.budget
-        flt = gf.filters.make(self.filter, device=self.device, seed=self.seed, preset=self.preset, **kw)
+        flt = filters.make(self.filter, device=self.device, seed=self.seed, preset=self.preset, **kw)
         return model, flt
 
+    def config(self, model=None, flt=None) -> dict[str, Any]:
+        """Everything that changes the run's numbers, resolved (builds model and filter if not given)."""
+        from .. import reference as refmod
 
-def set_threads(n: int | None) -> None:
-    """Set PyTorch's intra-op thread count (all cores by default)."""
+        if model is None or flt is None:
+            model, flt = self.build()
+        return {"model": model.config(), "filter": flt.name, "params": flt.params.as_dict(),
+                "n_particles": int(self.n_particles),
+                "n_steps": int(self.n_steps if self.n_steps is not None else model.n_steps),
+                "seed": int(self.seed), "prior": self.prior,
+                "reference": {"method": refmod.method_for(model), "size": refmod.resolved_size(model, self.reference_size)}}
+
+    def key(self) -> str:
+        return config_hash(self.config())
+
+    def reference_group(self, model=None) -> tuple:
+        """Runs with the same group share one truth and one reference."""
+        import json
+
+        from .. import reference as refmod
+
+        if model is None:
+            model = self.build()[0]
+        n_steps = self.n_steps if self.n_steps is not None else model.n_steps
+        return (json.dumps(model.config(), sort_keys=True, default=str), refmod.fingerprint(model), self.seed,
+                n_steps, refmod.resolved_size(model, self.reference_size))
+
+
+def environment(device: str, threads: int | None) -> dict[str, Any]:
+    """Stored, not hashed: where and with what a record was made."""
     import torch
 
-    torch.set_num_threads(max(1, n or os.cpu_count() or 1))
+    from .._version import __version__
+
+    return {"version": __version__, "device": device, "threads": threads or torch.get_num_threads(),
+            "torch": torch.__version__, "python": platform.python_version(), "host": platform.node()}
 
 
-def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False) -> dict[str, Any]:
+def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, reference: Any = True,
+            progress=None) -> dict[str, Any]:
     """Run ``spec``; return ``{"status": "ok", ...figures}`` or ``{"status": "failed", "reason": ...}``.
 
-    With ``keep=True`` the :class:`RunResult` itself is returned under ``"result"`` (not JSON).
+    Every record carries ``config`` (hashed), ``hash``, ``spec`` and ``environment``. With
+    ``keep=True`` the :class:`RunResult` itself is returned under ``"result"`` (not JSON).
+    ``reference`` may be a precomputed reference of this spec's truth (shared by a driver).
+    KeyboardInterrupt is not caught: an interrupted run leaves no record.
     """
-    import genfilter as gf
+    from .._torch import set_threads
+    from .run import run
 
     if threads is not None:
         set_threads(threads)
     t0 = time.perf_counter()
+    head: dict[str, Any] = {"spec": asdict(spec), "environment": environment(spec.device, threads)}
     try:
         model, flt = spec.build()
-        res = gf.run(model, flt, n_particles=spec.n_particles, n_steps=spec.n_steps, seed=spec.seed,
-                     reference_size=spec.reference_size, keep_particles=keep)
-    except Exception as exc:  # a failed run is a record with its reason
-        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=4), "wall_seconds": time.perf_counter() - t0}
-    rec = {"status": "ok", **res.to_record(), "wall_seconds": time.perf_counter() - t0}
+        config = spec.config(model, flt)
+        head.update(config=config, hash=config_hash(config))
+        res = run(model, flt, n_particles=spec.n_particles, n_steps=spec.n_steps, seed=spec.seed,
+                     reference=reference, reference_size=spec.reference_size, keep_particles=True,
+                     prior=spec.prior, progress=progress)
+    except Exception as exc:  # noqa: BLE001 - a failed run is a record with its reason
+        step = getattr(locals().get("flt"), "step", None)
+        return {**head, "status": "failed", "filter": spec.filter, "n_particles": spec.n_particles,
+                "seed": spec.seed, "reason": f"{type(exc).__name__}: {exc}".splitlines()[0],
+                "error_type": type(exc).__name__, "failed_step": step,
+                "traceback": traceback.format_exc(limit=6), "wall_seconds": time.perf_counter() - t0}
+    rec = {**head, "status": "ok", **res.to_record(), "wall_seconds": time.perf_counter() - t0}
+    _trajectory_figures(rec, res, model)
+    if spec.save_particles:
+        rec["particles"] = res.particles.astype("float32")
     if keep:
         rec["result"] = res
+    else:
+        res.particles = None
     return rec
+
+
+def _trajectory_figures(rec: dict, res, model) -> None:
+    """Mode switching and path crossings per step (metrics.mode_switching etc.), where the model
+    says which coordinates' signs are its modes; beside the truth's own switching."""
+    import numpy as np
+
+    from .. import metrics
+
+    coords = getattr(model, "mode_coordinates", None)
+    if not coords or len(res.error) < 2 or not hasattr(metrics, "mode_switching"):
+        return
+    sw = metrics.mode_switching(res.particles, coords)
+    cr = metrics.path_crossings(res.particles, coords)
+    tr = metrics.truth_switching(res.truth, coords)
+    rec["switching_steps"], rec["crossings_steps"] = sw.tolist(), cr.tolist()
+    rec["summary"].update(switching=float(np.mean(sw)), crossings=float(np.mean(cr)),
+                          truth_switching=float(np.mean(tr)))

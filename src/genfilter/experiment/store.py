@@ -1,8 +1,11 @@
-"""The result store: one JSON record per finished run, named by the hash of its configuration.
+"""The result store: one JSON record per run, ``<folder>/runs/<hash>.json``, named by the hash of
+the run's resolved configuration (:meth:`RunSpec.config`).
 
-Records are written atomically (temporary file + rename), so an interrupted sweep leaves only
-complete records and resumes by skipping configurations already stored. A failed run is a
-record too (``"status": "failed"`` with its reason), never a hole.
+Records are written atomically (temporary file in the same folder, flushed, then renamed), so an
+interrupted sweep leaves only complete records, and a second invocation skips the runs already
+stored. A failed run is a record too (``"status": "failed"`` with its reason and traceback),
+never a hole; it is redone on the next invocation. A file that is not a readable record of ours
+(truncated, foreign) is reported by name and its run redone, never a traceback.
 """
 from __future__ import annotations
 
@@ -12,7 +15,10 @@ import os
 from pathlib import Path
 from typing import Any, Iterator
 
-__all__ = ["config_hash", "ResultStore"]
+__all__ = ["config_hash", "ResultStore", "RECORD_SCHEMA"]
+
+RECORD_SCHEMA = 2
+REQUIRED = ("status", "hash", "filter")
 
 
 def config_hash(config: dict[str, Any]) -> str:
@@ -22,42 +28,91 @@ def config_hash(config: dict[str, Any]) -> str:
 
 
 class ResultStore:
-    """A folder of run records ``<folder>/runs/<hash>.json``."""
+    """A folder of run records ``<folder>/runs/<hash>.json``.
+
+    ``problems`` lists ``(path, reason)`` for every unreadable or foreign file met while reading.
+    """
 
     def __init__(self, folder: str | os.PathLike) -> None:
         self.folder = Path(folder)
         self.runs = self.folder / "runs"
+        self.problems: list[tuple[Path, str]] = []
 
-    def path(self, config: dict[str, Any]) -> Path:
-        return self.runs / f"{config_hash(config)}.json"
+    def path(self, key: str) -> Path:
+        return self.runs / f"{key}.json"
 
-    def has(self, config: dict[str, Any]) -> bool:
-        """True if a successful record of this configuration exists (failed runs are retried)."""
-        p = self.path(config)
-        if not p.exists():
-            return False
+    def read(self, path: Path) -> dict[str, Any] | None:
+        """The record in ``path``, or None (and an entry in ``problems``) if it is not one of ours."""
         try:
-            return json.loads(p.read_text()).get("status") == "ok"
-        except (OSError, ValueError):
-            return False
+            rec = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            self._problem(path, f"unreadable ({type(exc).__name__}: {str(exc)[:80]})")
+            return None
+        if not isinstance(rec, dict) or any(k not in rec for k in REQUIRED):
+            self._problem(path, "not a genfilter run record (missing " +
+                          ", ".join(k for k in REQUIRED if not isinstance(rec, dict) or k not in rec) + ")")
+            return None
+        return rec
 
-    def write(self, config: dict[str, Any], record: dict[str, Any]) -> Path:
+    def _problem(self, path: Path, reason: str) -> None:
+        if all(p != Path(path) for p, _ in self.problems):
+            self.problems.append((Path(path), reason))
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        p = self.path(key)
+        return self.read(p) if p.exists() else None
+
+    def has(self, key: str) -> bool:
+        """True if a successful record with this hash exists (failed and damaged ones are redone)."""
+        rec = self.get(key)
+        return rec is not None and rec.get("status") == "ok" and rec.get("hash") == key
+
+    def write(self, record: dict[str, Any]) -> Path:
+        """Write ``record`` (which carries its ``hash``) atomically; returns its path."""
         self.runs.mkdir(parents=True, exist_ok=True)
-        p = self.path(config)
+        p = self.path(record["hash"])
         tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"config": config, **record}, indent=1, default=_jsonable))
+        text = json.dumps({"schema": RECORD_SCHEMA, **record}, indent=1, default=_jsonable, allow_nan=True)
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, p)
         return p
 
+    def particles_path(self, key: str) -> Path:
+        return self.runs / f"{key}.particles.npz"
+
+    def write_particles(self, key: str, particles, truth=None) -> Path:
+        """The ensembles (T+1, N, n) of a run beside its record (float32, compressed, atomic)."""
+        import numpy as np
+
+        self.runs.mkdir(parents=True, exist_ok=True)
+        p = self.particles_path(key)
+        tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp.npz")
+        np.savez_compressed(tmp, particles=np.asarray(particles, dtype=np.float32),
+                            truth=np.asarray(truth if truth is not None else [], dtype=np.float64))
+        os.replace(tmp, p)
+        return p
+
+    def read_particles(self, key: str):
+        """The stored ensembles of a run, or None if absent or unreadable."""
+        import numpy as np
+
+        p = self.particles_path(key)
+        try:
+            with np.load(p) as d:
+                return d["particles"].astype(np.float64)
+        except Exception:  # noqa: BLE001 - absent or damaged: the run is redone when needed
+            return None
+
     def records(self, status: str | None = "ok") -> Iterator[dict[str, Any]]:
+        """Every readable record (of ``status``; None for all), in file-name order."""
         if not self.runs.exists():
             return
         for p in sorted(self.runs.glob("*.json")):
-            try:
-                rec = json.loads(p.read_text())
-            except (OSError, ValueError):
-                continue
-            if status is None or rec.get("status") == status:
+            rec = self.read(p)
+            if rec is not None and (status is None or rec.get("status") == status):
                 yield rec
 
 

@@ -10,9 +10,12 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .base import Filter, NonFiniteError, resolve_device
+from .._torch import resolve_device
+from ..errors import DivergenceError, InversionError, NonFiniteError
+from .base import Filter
 
-__all__ = ["Filter", "NonFiniteError", "make", "register", "available", "get_class", "resolve_device"]
+__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "make", "register", "available",
+           "get_class", "resolve_device"]
 
 _REGISTRY: dict[str, Any] = {
     "enkf": "enkf:EnKF",
@@ -62,6 +65,8 @@ def make(name: str, *, device: str = "cpu", seed: int = 0, preset: str | None = 
     """Build a filter. ``preset`` loads shipped or tuned hyper-parameters (``genfilter.presets``);
     ``overrides`` set any hyper-parameter; unknown names or bad values raise ``ValueError``."""
     cls = get_class(name)
+    if "budget" in overrides and not cls.has_budget:
+        raise ValueError(f"filter {name!r} has no online budget (budget applies to learned filters only)")
     params = None
     if preset is not None:
         from ..presets import load_preset

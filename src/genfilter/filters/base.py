@@ -2,48 +2,62 @@
 
 Every filter is built by :func:`genfilter.filters.make` and answers
 ``assimilate(x_forecast, y_simulated, y_observed, log_likelihood=None) -> x_analysis``
-(paper eq. 4b). ``assimilate`` validates its input and counts analysis steps; a subclass
+(paper ``eq:particle-analysis``). ``assimilate`` validates its input and counts analysis steps; a subclass
 implements only :meth:`Filter._analysis` (or, for learned filters, ``build``/``fit``/``transport``
 of :class:`genfilter.filters.learned.LearnedFilter`).
 """
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-from ..models.base import check_array
-from ..params import Params
+from .._torch import resolve_device
+from .._validate import check_array
+from ..errors import DivergenceError, NonFiniteError
+from ..params import Params, param
 
-__all__ = ["Filter", "NonFiniteError", "resolve_device"]
-
-
-class NonFiniteError(FloatingPointError):
-    """Training or transport produced NaN/inf; the message names the filter and analysis step."""
+__all__ = ["Filter", "FilterParams", "NonFiniteError", "DivergenceError", "resolve_device", "divergence_check"]
 
 
-def resolve_device(device: str | None) -> str:
-    """'cpu', 'cuda', 'cuda:K' or 'auto' (CUDA when available) -> a torch device string."""
-    import torch
+DEFAULT_DIVERGENCE = 10.0
 
-    if device in (None, "auto"):
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    device = str(device)
-    if device == "cpu":
-        return device
-    if device.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {device!r} requested but no CUDA device is available; use device='cpu'")
-        return device
-    raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:K' or 'auto', got {device!r}")
+
+@dataclass(frozen=True, kw_only=True)
+class FilterParams(Params):
+    """Settings every filter has: the divergence bound of :func:`divergence_check`."""
+
+    divergence: float = param(DEFAULT_DIVERGENCE, lo=0.0, hi=1e9,
+                              doc="an analysis particle beyond the forecast range by more than this many "
+                                  "forecast standard deviations (per coordinate) is a DivergenceError (0 = off)")
+
+
+def divergence_check(x_forecast: np.ndarray, x_analysis: np.ndarray, factor: float, where: str) -> None:
+    """Raise :class:`DivergenceError` if any analysis coordinate lies outside
+    ``[min - factor * std, max + factor * std]`` of the forecast's coordinate.
+
+    A posterior lies inside its prior's support, so a learned map that sends particles there has
+    diverged even when the values are finite (seen: KRF at 10^6, FMF with lr = 1 at 10^5).
+    """
+    if factor <= 0:
+        return
+    lo, hi, sd = x_forecast.min(0), x_forecast.max(0), x_forecast.std(0)
+    scale = np.maximum(sd, 1e-12 * np.maximum(1.0, np.abs(x_forecast).max(0)))
+    beyond = np.maximum(x_analysis - hi, lo - x_analysis) / scale      # in forecast std, per entry
+    worst = float(np.max(beyond))
+    if worst > factor:
+        i, k = np.unravel_index(int(np.argmax(beyond)), beyond.shape)
+        n_bad = int(np.sum((beyond > factor).any(axis=1)))
+        raise DivergenceError(f"{where}: the analysis diverged: {n_bad} particle(s) beyond the forecast range by "
+                              f"more than {factor:g} forecast std (worst: particle {i}, coordinate {k + 1} at "
+                              f"{x_analysis[i, k]:.4g}, forecast range [{lo[k]:.4g}, {hi[k]:.4g}], std "
+                              f"{sd[k]:.3g}); raise or disable with divergence=0")
 
 
 def _as_2d(a, what: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim != 2:
-        raise ValueError(f"{what} must be a 2-D array (N, dim) with particles as rows, got shape {arr.shape}")
-    return check_array(arr, arr.shape[1], what, min_rows=2)
+    return check_array(a, None, what, min_rows=2)
 
 
 class Filter(abc.ABC):
@@ -54,8 +68,9 @@ class Filter(abc.ABC):
     """
 
     name: ClassVar[str]
-    Params: ClassVar[type[Params]]
+    Params: ClassVar[type[FilterParams]]
     requires_likelihood: ClassVar[bool] = False
+    has_budget: ClassVar[bool] = False   # True where an online budget level (0, 1, 4, 16) applies
 
     def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
                  **overrides: Any) -> None:
@@ -95,10 +110,18 @@ class Filter(abc.ABC):
                              "log_likelihood=model.log_likelihood")
         self.step += 1
         out = self._analysis(x, y_sim, y_obs, log_likelihood)
-        if out.shape != x.shape or not np.all(np.isfinite(out)):
-            raise NonFiniteError(f"filter {self.name!r}, analysis step {self.step}: the analysis ensemble "
+        if out.shape != x.shape:
+            raise ValueError(f"{self.where()}: _analysis returned shape {out.shape}, expected {x.shape}")
+        if not np.all(np.isfinite(out)):
+            raise NonFiniteError(f"{self.where()}, analysis step {self.step}: the analysis ensemble "
                                  "contains NaN or inf")
+        divergence_check(x, out, getattr(self.params, "divergence", DEFAULT_DIVERGENCE),
+                         f"{self.where()}, analysis step {self.step}")
         return out
+
+    def where(self) -> str:
+        """How messages name this filter."""
+        return f"filter {self.name!r}"
 
     def __repr__(self) -> str:
         items = ", ".join(f"{k}={v!r}" for k, v in self.params.as_dict().items())

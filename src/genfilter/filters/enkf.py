@@ -11,14 +11,37 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import Params, param
-from .base import Filter
+from ..params import param
+from .base import Filter, FilterParams
+
+__all__ = ["EnKF", "EnKFParams", "ensemble_gain"]
+
+
+def ensemble_gain(x: np.ndarray, y: np.ndarray, ridge: float = 1e-9) -> np.ndarray:
+    """The regression gain ``K = C_xy (C_yy + ridge * tr(C_yy)/m * I)^{-1}`` (n, m) of ``x`` on ``y``.
+
+    The ridge is relative to the mean observation variance, so it is scale-free; a singular
+    ``C_yy`` (an observation that does not vary over the ensemble) gets the pseudo-inverse, which
+    gives that observation no weight instead of a ``LinAlgError``.
+    """
+    n = len(x)
+    ax, ay = x - x.mean(axis=0), y - y.mean(axis=0)
+    cxy, cyy = ax.T @ ay / (n - 1), ay.T @ ay / (n - 1)
+    m = cyy.shape[0]
+    scale = np.trace(cyy) / m
+    cyy = cyy + ridge * (scale if scale > 0 else 1.0) * np.eye(m)
+    try:
+        if np.linalg.cond(cyy) < 1e12:
+            return np.linalg.solve(cyy, cxy.T).T
+    except np.linalg.LinAlgError:  # pragma: no cover - cond already guards
+        pass
+    return cxy @ np.linalg.pinv(cyy, rcond=1e-12, hermitian=True)
 
 
 @dataclass(frozen=True, kw_only=True)
-class EnKFParams(Params):
+class EnKFParams(FilterParams):
     owner = "enkf"
-    jitter: float = param(1e-9, lo=0.0, hi=1.0, doc="relative ridge added to C_yy before solving")
+    ridge: float = param(1e-9, lo=0.0, hi=1.0, doc="ridge added to C_yy, relative to its mean diagonal")
     inflation: float = param(1.0, lo=1.0, hi=10.0, doc="multiplicative inflation of forecast anomalies")
 
 
@@ -28,13 +51,9 @@ class EnKF(Filter):
 
     def _analysis(self, x, y, y_obs, log_likelihood):
         p = self.params
-        xm = x.mean(axis=0)
         if p.inflation != 1.0:
+            xm = x.mean(axis=0)
             x = xm + p.inflation * (x - xm)
-        ax, ay = x - xm, y - y.mean(axis=0)
-        n = len(x)
-        cxy, cyy = ax.T @ ay / (n - 1), ay.T @ ay / (n - 1)
-        cyy = cyy + p.jitter * np.trace(cyy) / len(cyy) * np.eye(len(cyy))
-        gain = np.linalg.solve(cyy, cxy.T).T
+        gain = ensemble_gain(x, y, p.ridge)
         self.info = {"gain": gain}
         return x + (y_obs[None, :] - y) @ gain.T

@@ -1,30 +1,33 @@
-"""Interpolant filters: FMF, SIF-ODE and SIF-SDE (paper §III-C and §III-D).
+"""Interpolant filters: FMF, SIF-ODE and SIF-SDE (paper ``sec:fmf`` and ``sec:sif``).
 
 One family, three registered members. Training regresses a velocity ``b`` (and, with noise, a
-denoiser ``η``) on the stochastic interpolant of paper eq. (sifinterp),
+denoiser ``η``) on the stochastic interpolant of paper ``eq:sifinterp``,
 
     X_τ = (1-τ) X̄ + τ X + γ(τ) Z,    γ(τ) = ε √(τ(1-τ)),
 
 with ``X̄`` an independent forecast draw (never paired with its own ``y``, notes §0), ``Z ~ N(0, I)``
 and ``τ ~ U[δ, 1-δ]`` (``γ̇`` is infinite at the end points). Targets: ``b ← X − X̄ + γ̇(τ) Z``
-(eq. fmfloss) and ``η ← Z`` (eq. sifloss). Inference pushes each forecast particle from ``τ = 0`` to
-``τ = 1`` at ``y = y_obs``, through the ODE ``dx = b dτ`` (eq. fmfode) or the SDE
+(``eq:fmfloss``) and ``η ← Z`` (``eq:sifloss``). Inference pushes each forecast particle from
+``τ = 0`` to ``τ = 1`` at ``y = y_obs``, through the ODE ``dx = b dτ`` (``eq:fmfode``) or the SDE
 
     dx = [b − (λ² γ(τ) / 2) η] dτ + λ γ(τ) dW.
 
-**Correction of the paper.** The paper prints the drift as ``b + (λ²γ²/2) η`` (eq. sifsde). With
+**Correction of the paper.** The paper prints the drift as ``b + (λ²γ²/2) η`` (``eq:sifsde``). With
 ``η = E[Z | X_τ]`` the score is ``−η/γ``, and the drift that keeps the ODE's marginals for noise
-``λγ dW`` is ``b + (λ²γ²/2)·score = b − (λ²γ/2) η`` (notes §3.3, DESIGN.md §5); the printed one
-widens a N(3, 0.5²) target to std 0.785 (``tests/test_integrate.py`` guards this).
+``λγ dW`` is ``b + (λ²γ²/2)·score = b − (λ²γ/2) η`` (notes §3.3, DESIGN.md §5). On exact Gaussian
+fields the printed one widens a posterior: ``tests/test_interpolant.py``
+(``test_sde_transport_with_exact_fields_hits_posterior``) runs this filter's transport at its
+defaults and fails for it; ``tests/test_integrate.py`` checks the integrators on the same fields.
 
 **Regularisation.** A perfectly fitted field reproduces the posterior of the *empirical* forecast
 mixture and so inherits particle-filter degeneracy; accuracy comes from a smooth field. The shipped
 defaults (measured on the quadratic benchmark, n = 10, N = 10³) use a small network (width 64, two
 residual blocks), a short spin-up (2000 iterations at 10⁻³), a short online refinement (16
-iterations per budget level at 10⁻⁴), Heun with 5 steps, and a Liu–West kernel jitter of the
-training targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` in standardised units (keeps the ensemble
-mean and covariance; inflates a conditional variance by about ``h²``); SIF uses ε = 0.5 (0.2 and 1.0
-measured worse).
+iterations per budget level at 10⁻⁴), Heun with 5 steps, and kernel ``smoothing`` of the training
+targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` in standardised units. This keeps each coordinate's
+ensemble mean (0) and variance (1), not the covariance (correlations shrink by ``1−h²``), and a
+conditional mean and variance ``(m, v)`` become ``(√(1−h²) m, (1−h²) v + h²)``. SIF uses ε = 0.5
+(0.2 and 1.0 measured worse).
 
 * ``fmf``: ε = 0, λ = 0 (linear interpolant, no denoiser head);
 * ``sif-ode``: ε > 0, λ = 0 (the denoiser head is an auxiliary target for the shared trunk);
@@ -40,9 +43,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..integrate import odeint, sdeint
-from ..nn.mlp import ACTIVATIONS
 from ..params import param
-from .learned import LearnedFilter, TrainingParams
+from .learned import LearnedFilter, NetParams, TimeParams, TrainingParams
 
 __all__ = [
     "FMF",
@@ -71,18 +73,11 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
 
 
 @dataclass(frozen=True, kw_only=True)
-class InterpolantParams(TrainingParams):
+class InterpolantParams(NetParams, TimeParams, TrainingParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
 
     owner = "interpolant"
-    # spinup_iters 2000, online_iters 64, lr 1e-3, online_lr 1e-4, batch 256: the TrainingParams defaults
-    width: int = param(64, lo=4, hi=4096, doc="width of the residual MLP")
-    depth: int = param(2, lo=0, hi=32, doc="number of residual blocks")
-    act: str = param("silu", choices=tuple(ACTIVATIONS), doc="activation")
-    layernorm: bool = param(False, doc="pre-norm LayerNorm in the residual blocks")
-    time_dim: int = param(16, lo=2, hi=512, doc="size of the sinusoidal time embedding (even)")
-    time_scale: float = param(20.0, lo=1e-3, hi=1e4, doc="highest angular frequency of the time embedding")
-    time_max_period: float = param(50.0, lo=1.0, hi=1e5, doc="ratio of highest to lowest time frequency")
+    # training, network and time embedding: the TrainingParams, NetParams and TimeParams defaults
     eps: float = param(0.0, lo=0.0, hi=10.0, doc="interpolant noise level ε in γ(τ) = ε√(τ(1−τ))")
     lam: float = param(0.0, lo=0.0, hi=10.0, doc="SDE diffusion multiplier λ (0 = ODE)")
     denoiser_weight: float = param(1.0, lo=0.0, hi=100.0, doc="weight of the η loss (used when ε > 0)")
@@ -91,14 +86,11 @@ class InterpolantParams(TrainingParams):
     sde_solver: str = param("heun", choices=("euler-maruyama", "heun"), doc="SDE stepper (λ > 0)")
     steps: int = param(5, lo=1, hi=100_000, doc="integration steps over τ in [0, 1] at inference")
     ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="EMA of weights used for transport (0 = off)")
-    jitter: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
-                          "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
+    smoothing: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
+                             "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.time_dim % 2:
-            raise ValueError(f"{self._owner()}: parameter 'time_dim' = {self.time_dim} is invalid; "
-                             "allowed: an even integer")
         if self.lam > 0 and not (self.eps > 0 and self.denoiser_weight > 0):
             raise ValueError(f"{self._owner()}: lam = {self.lam} > 0 needs eps > 0 and denoiser_weight > 0 "
                              "(the SDE drift uses the learned denoiser)")
@@ -135,7 +127,7 @@ class _Fields(nn.Module):
     """One trunk on ``(x, y, emb(τ))`` with a velocity head ``b`` and an optional denoiser head ``η``.
 
     The trunk and ``b`` head are a :class:`~genfilter.nn.ConditionalNet`; ``η`` is a second zero-
-    initialised linear output of width n on the same features (built after the trunk, so the trunk's
+    initialised linear head of width n on its ``features`` (built after the trunk, so the trunk's
     initialisation does not depend on whether ``η`` exists).
     """
 
@@ -146,13 +138,13 @@ class _Fields(nn.Module):
                                        time_scale=p.time_scale, time_max_period=p.time_max_period)
         self.eta = None
         if denoiser:
-            self.eta = nn.Linear(p.width, dim_x)
+            self.eta = nn.Linear(self.body.width, dim_x)
             nn.init.zeros_(self.eta.weight)
             nn.init.zeros_(self.eta.bias)
 
     def forward(self, x, y, tau, need_eta: bool = True):
-        h = self.body.net.features(self.body.inputs(x, y, tau))
-        b = self.body.net.out(h)
+        h = self.body.features(x, y, tau)
+        b = self.body.head(h)
         eta = self.eta(h) if (need_eta and self.eta is not None) else None
         return b, eta
 
@@ -178,7 +170,7 @@ class InterpolantFilter(LearnedFilter):
         n_eps, delta = p.eps, p.tau_clip
         w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
         size = min(p.batch_size, x.shape[0])
-        h = p.jitter
+        h = p.smoothing
         shrink = math.sqrt(1.0 - h * h)
 
         def loss_fn(_k: int) -> torch.Tensor:
@@ -187,7 +179,7 @@ class InterpolantFilter(LearnedFilter):
             # Z is drawn for every member (also ε = 0), so that at a fixed seed the random stream,
             # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
             z = torch.randn(x1.shape, generator=self.gen, device=self.device)
-            if h > 0:  # Liu-West kernel smoothing of the target: keeps the ensemble mean and covariance
+            if h > 0:  # kernel smoothing of the target: keeps each coordinate's mean and variance
                 x1 = shrink * x1 + h * torch.randn(x1.shape, generator=self.gen, device=self.device)
             xt = (1 - tau) * x0 + tau * x1
             target = x1 - x0
@@ -230,22 +222,21 @@ class InterpolantFilter(LearnedFilter):
 
 
 class FMF(InterpolantFilter):
-    """Flow-matching filter: ε = 0, ODE (paper §III-C, eqs. fmfode, fmfloss, fmfinterpolant)."""
+    """Flow-matching filter: ε = 0, ODE (paper ``sec:fmf``: ``eq:fmfode``, ``eq:fmfloss``, ``eq:fmfinterpolant``)."""
 
     name = "fmf"
     Params = FMFParams
 
 
 class SIFODE(InterpolantFilter):
-    """Stochastic-interpolant filter with the probability-flow ODE (paper §III-D, item 2)."""
+    """Stochastic-interpolant filter with the probability-flow ODE (paper ``sec:sif``, item 2)."""
 
     name = "sif-ode"
     Params = SIFODEParams
 
 
 class SIFSDE(InterpolantFilter):
-    """Stochastic-interpolant filter with the corrected SDE (paper §III-D, item 3; see module doc)."""
+    """Stochastic-interpolant filter with the corrected SDE (paper ``sec:sif``, item 3; see module doc)."""
 
     name = "sif-sde"
     Params = SIFSDEParams
-    stochastic = True

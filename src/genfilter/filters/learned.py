@@ -1,4 +1,4 @@
-"""Common machinery of the learned-transport filters (paper §III-A and §IV-A).
+"""Common machinery of the learned-transport filters (paper ``sec:transport`` and ``sec:tuning``).
 
 From the pairs ``(Y^i, X^i)`` and a fresh permutation ``X̄`` a filter learns a triangular
 transport from ``P_Y ⊗ P_X`` to ``P_{Y,X}`` and pushes each forecast particle through
@@ -27,17 +27,46 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from .._torch import synchronize
+from .._validate import check_int
+from ..nn.mlp import ACTIVATIONS
+from ..nn.pairs import independent_pairs
 from ..nn.train import OptimConfig
 from ..params import Params, param
-from .base import Filter, NonFiniteError
+from .base import Filter, FilterParams
 
-__all__ = ["LearnedFilter", "TrainingParams", "Standardizer", "BUDGET_LEVELS"]
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Standardizer", "BUDGET_LEVELS"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
 
 
 @dataclass(frozen=True, kw_only=True)
-class TrainingParams(Params):
+class NetParams(Params):
+    """Architecture of a residual MLP (``genfilter.nn.ResMLP``): the same meaning in every filter."""
+
+    width: int = param(64, lo=4, hi=8192, doc="hidden width of the residual MLP")
+    depth: int = param(2, lo=0, hi=64, doc="number of residual blocks")
+    act: str = param("silu", choices=tuple(ACTIVATIONS), doc="activation")
+    layernorm: bool = param(False, doc="pre-norm LayerNorm in the residual blocks")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TimeParams(Params):
+    """The sinusoidal embedding of artificial time ``τ ∈ [0, 1]`` (``genfilter.nn.TimeEmbedding``)."""
+
+    time_dim: int = param(16, lo=2, hi=1024, doc="size of the sinusoidal time embedding (even)")
+    time_scale: float = param(20.0, lo=1e-3, hi=1e4, doc="highest angular frequency of the time embedding")
+    time_max_period: float = param(50.0, lo=1.0, hi=1e5, doc="ratio of highest to lowest time frequency")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.time_dim % 2:
+            raise ValueError(f"{self._owner()}: parameter 'time_dim' = {self.time_dim!r} is invalid; "
+                             "allowed: an even integer")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainingParams(FilterParams):
     """Training settings shared by every learned filter (extend with architecture fields)."""
 
     spinup_iters: int = param(2000, lo=0, hi=10**7, doc="optimizer iterations at the first analysis step")
@@ -87,15 +116,15 @@ class LearnedFilter(Filter):
     """Base class of OTF, KRF, FMF, SIF and SBF (see the module docstring)."""
 
     online_iters_per_level: ClassVar[int] = 16
-    stochastic: ClassVar[bool] = False
+    has_budget = True
 
     def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
                  budget: int | None = None, **overrides: Any) -> None:
         if budget is not None:
-            if budget not in BUDGET_LEVELS and not (isinstance(budget, int) and budget >= 0):
-                raise ValueError(f"{self.name}: budget level must be a non-negative integer "
-                                 f"(paper levels {BUDGET_LEVELS}), got {budget!r}")
-            overrides.setdefault("online_iters", self.online_iters_per_level * int(budget))
+            budget = check_int(budget, f"{self.name}: budget level (paper levels {BUDGET_LEVELS})", lo=0)
+            if "online_iters" in overrides:
+                raise ValueError(f"{self.name}: give either budget or online_iters, not both")
+            overrides["online_iters"] = self.online_iters_per_level * budget
         super().__init__(device=device, seed=seed, params=params, **overrides)
 
     # -- shared driver --------------------------------------------------------------------------
@@ -121,27 +150,21 @@ class LearnedFilter(Filter):
             self.built, self.dims = True, (n, m)
         p = self.params
         iters = p.spinup_iters if spinup else p.online_iters
-        self._sync()
+        synchronize(self.device)
         t0 = time.perf_counter()
         log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
-        self._sync()
+        synchronize(self.device)
         t1 = time.perf_counter()
         self.transport_info: dict[str, Any] = {}  # a subclass may record transport diagnostics here
         with torch.no_grad():
             xa = self.transport(xs, ys, yo)
-        self._sync()
+        synchronize(self.device)
         t2 = time.perf_counter()
-        out = xa.detach().cpu().double().numpy()
-        if not np.all(np.isfinite(out)):
-            raise NonFiniteError(f"{self.name}: transport produced NaN/inf at analysis step {self.step}")
+        out = xa.detach().cpu().double().numpy()  # Filter.assimilate checks finiteness and divergence
         self.standardizer = std
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
                      "transport_seconds": t2 - t1, **log, **self.transport_info}
         return std.x_inverse(out)
-
-    def _sync(self) -> None:
-        if self.device.startswith("cuda"):
-            torch.cuda.synchronize(self.device)
 
     # -- helpers for subclasses -----------------------------------------------------------------
     def batch_indices(self, n: int, size: int) -> torch.Tensor:
@@ -155,13 +178,8 @@ class LearnedFilter(Filter):
         ``x_bar`` is drawn with fresh indices, independently of the joint pair's index, so it is
         never paired with its own observation (that would break the conditioning, notes §0).
         """
-        n = x.shape[0]
-        i = self.batch_indices(n, size)
-        shift = torch.randint(1, n, (len(i),), generator=self.gen, device=self.device)
-        return x[i], y[i], x[(i + shift) % n]  # j != i, uniform over the other particles
-
-    def where(self) -> str:
-        return f"filter {self.name!r}"
+        i, j = independent_pairs(x.shape[0], size, self.gen)
+        return x[i], y[i], x[j]
 
     # -- the three abstract pieces --------------------------------------------------------------
     @abc.abstractmethod

@@ -1,7 +1,7 @@
-"""Optimal transport filter (OTF, paper §III-B, eq. 5; Al-Jarrah et al. 2024).
+"""Optimal transport filter (OTF, paper ``sec:otf``, ``eq:maxmin``; Al-Jarrah et al. 2024).
 
 The analysis map ``T(x, y)`` is the conditional Brenier map from the forecast ``P_X`` to the
-posterior ``P_{X|Y=y}``, found as the saddle point of the quadratic-cost semi-dual (eq. 5)
+posterior ``P_{X|Y=y}``, found as the saddle point of the quadratic-cost semi-dual ``eq:maxmin``
 
     max_f min_T  J(f, T) = E_{P_XY} f(X, Y) + E_{P_X ⊗ P_Y} [ ½|T(X̄, Y) - X̄|² - f(T(X̄, Y), Y) ].
 
@@ -21,17 +21,17 @@ import torch
 from torch import nn
 
 from .. import nn as gnn
-from ..nn.mlp import ACTIVATIONS
 from ..params import like, param
-from .learned import LearnedFilter, TrainingParams
+from .learned import LearnedFilter, NetParams, TrainingParams
 
 __all__ = ["OTF", "OTFParams"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class OTFParams(TrainingParams):
+class OTFParams(NetParams, TrainingParams):
     """Hyper-parameters of OTF. ``spinup_iters``/``online_iters`` count outer iterations, each made of
-    ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates."""
+    ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates.
+    :class:`NetParams` sizes the map T (its ``act`` and ``layernorm`` apply to both networks)."""
 
     owner = "otf"
     spinup_iters: int = like(TrainingParams, "spinup_iters", 500, doc="outer iterations at the first analysis step")
@@ -41,16 +41,12 @@ class OTFParams(TrainingParams):
     grad_clip: float = like(TrainingParams, "grad_clip", 1.0, doc="gradient-norm clip per network (0 = off)")
     map_steps: int = param(4, lo=1, hi=1000, doc="map (T) steps per critic (f) step")
     critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
-    width: int = param(64, lo=4, hi=4096, doc="hidden width of the map T")
-    depth: int = param(2, lo=0, hi=32, doc="residual blocks of the map T")
-    critic_width: int = param(64, lo=4, hi=4096, doc="hidden width of the critic f")
-    critic_depth: int = param(2, lo=0, hi=32, doc="residual blocks of the critic f")
-    act: str = param("silu", choices=tuple(ACTIVATIONS), doc="activation of both networks")
-    layernorm: bool = param(False, doc="LayerNorm inside residual blocks")
+    critic_width: int = like(NetParams, "width", 64, doc="hidden width of the critic f")
+    critic_depth: int = like(NetParams, "depth", 2, doc="residual blocks of the critic f")
 
 
 class OTF(LearnedFilter):
-    """Optimal transport filter: max-min of paper eq. (5) over a critic f and a residual map T."""
+    """Optimal transport filter: max-min of paper ``eq:maxmin`` over a critic f and a residual map T."""
 
     name = "otf"
     Params = OTFParams
@@ -110,11 +106,9 @@ class OTF(LearnedFilter):
 
     @torch.no_grad()
     def saddle_value(self, x: torch.Tensor, y: torch.Tensor) -> float:
-        """``J = E f(X,Y) - E f(T(X̄,Y),Y) + ½E|T(X̄,Y) - X̄|²`` on the whole ensemble, X̄ a fresh
-        independent draw; at the saddle it estimates ½ E_y W₂²(P_X, P_{X|Y})."""
-        n = x.shape[0]
-        shift = torch.randint(1, n, (n,), generator=self.gen, device=self.device)
-        xbar = x[(torch.arange(n, device=self.device) + shift) % n]
+        """``J = E f(X,Y) - E f(T(X̄,Y),Y) + ½E|T(X̄,Y) - X̄|²`` on the whole ensemble, ``X̄ = X^σ``
+        for a fresh derangement σ; at the saddle it estimates ½ E_y W₂²(P_X, P_{X|Y})."""
+        xbar = x[gnn.derangement(x.shape[0], self.gen)]
         tx = self.apply_map(xbar, y)
         value = (self.potential(x, y).mean() - self.potential(tx, y).mean()
                  + 0.5 * (tx - xbar).pow(2).sum(-1).mean())

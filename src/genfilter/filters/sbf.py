@@ -1,4 +1,4 @@
-"""SBF: the Schrödinger-bridge filter (paper §III-D, eq. for the min-energy drift; notes §4).
+"""SBF: the Schrödinger-bridge filter (paper ``sec:sbf``, min-energy drift ``eq:sbfcontrol``; notes §4).
 
 A conditional Schrödinger bridge over the state only: reference ``g dW`` on ``x`` over
 ``tau in [0, 1]`` with ``y`` frozen as a network input. Boundary ``tau = 0`` is the joint law
@@ -19,14 +19,15 @@ of length ``Δ_j`` labelled by its midpoint ``s_j``): forward
 ``X_{j+1} = X_j + g Z(s_j, X_j) Δ_j + g √Δ_j ξ``; backward
 ``X_j = X_{j+1} + g Ẑ(s_j, X_{j+1}) Δ_j + g √Δ_j ξ``. The grid is finer near ``τ = 0`` because the
 Euler reverse kernel's fixed variance ``g² Δ_j`` (the true one is smaller where the marginal
-narrows) inflates the analysis spread, most where the posterior side is narrow. For this pair of chains the exact reverse-kernel
-mean gives ``Ẑ(s_j, x) = g ∇log p_{j+1}(x) − E[Z(s_j, X_j) | X_{j+1} = x]``, so the loss pairs each
-point with the drift actually used in the simulated step (stored), and both policies are only
-ever queried at the K labels they were trained on. The analysis runs all K backward steps.
+narrows) inflates the analysis spread, most where the posterior side is narrow. For this pair of
+chains the exact reverse-kernel mean gives
+``Ẑ(s_j, x) = g ∇log p_{j+1}(x) − E[Z(s_j, X_j) | X_{j+1} = x]``, so the loss pairs each point
+with the drift actually used in the simulated step (stored), and both policies are only ever
+queried at the K labels they were trained on. The analysis runs all K backward steps.
 
 Divergence: exact for ``dim_x <= exact_div_max_dim`` and Hutchinson (Rademacher probes) above,
-both by pushing tangent vectors through the network in closed form (forward-mode, written out
-for the residual MLP), so the parameter gradient needs only first-order autograd.
+both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (closed-form forward-mode
+tangents), so the parameter gradient needs only first-order autograd.
 """
 from __future__ import annotations
 
@@ -36,30 +37,34 @@ from typing import ClassVar
 import torch
 from torch import nn
 
-from ..nn import EMA, ConditionalNet, OptimConfig, fit as fit_module
-from ..params import param
-from .learned import LearnedFilter, TrainingParams
+from ..nn import EMA, ConditionalNet, OptimConfig, derangement, fit as fit_module
+from ..params import like, param
+from .learned import LearnedFilter, NetParams, TimeParams, TrainingParams
 
-__all__ = ["SBF", "SBFParams", "SchrodingerBridge", "policy_and_divergence"]
+__all__ = ["SBF", "SBFParams", "SchrodingerBridge"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class SBFParams(TrainingParams):
+class SBFParams(NetParams, TimeParams, TrainingParams):
+    """Hyper-parameters of SBF; the architecture (both policies alike) is :class:`NetParams`."""
+
     owner = "sbf"
     # training budget: counted in gradient steps per direction per IPF stage
-    spinup_iters: int = param(300, lo=0, hi=10**7,
-                              doc="gradient steps per policy in each spin-up IPF stage")
-    online_iters: int = param(64, lo=0, hi=10**7,
-                              doc="gradient steps per policy in each online IPF stage (0 = frozen)")
+    spinup_iters: int = like(TrainingParams, "spinup_iters", 300,
+                             doc="gradient steps per policy in each spin-up IPF stage")
+    online_iters: int = like(TrainingParams, "online_iters", 64,
+                             doc="gradient steps per policy in each online IPF stage (0 = frozen)")
     spinup_stages: int = param(4, lo=1, hi=100, doc="IPF stages at the first analysis step")
     online_stages: int = param(1, lo=1, hi=100, doc="IPF stages at each later analysis step")
-    lr: float = param(3e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate")
-    online_lr: float = param(1e-3, lo=1e-8, hi=1.0, doc="online learning rate")
-    batch_size: int = param(32, lo=2, hi=10**6, doc="trajectories per gradient step (x all K time rows)")
-    warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of each half-step's iterations of warm-up")
+    lr: float = like(TrainingParams, "lr", 3e-3)
+    online_lr: float = like(TrainingParams, "online_lr", 1e-3)
+    batch_size: int = like(TrainingParams, "batch_size", 32,
+                           doc="trajectories per gradient step (x all K time rows)")
+    # the K midpoint labels on unit time get distinct features at these frequencies
+    time_max_period: float = like(TimeParams, "time_max_period", 20.0)
     # bridge
     g: float = param(1.0, lo=1e-3, hi=100.0, doc="reference diffusion g (standardised units per unit tau)")
-    sde_steps: int = param(20, lo=1, hi=1000, doc="Euler-Maruyama steps K on tau in [0, 1]")
+    steps: int = param(20, lo=1, hi=1000, doc="Euler-Maruyama steps K on tau in [0, 1]")
     grid_power: float = param(1.5, lo=1.0, hi=4.0, doc="time grid tau_j = (j/K)^power (1 = uniform)")
     max_trajectories: int = param(4096, lo=2, hi=10**7,
                                   doc="trajectories simulated per half-step (capped at N)")
@@ -67,91 +72,6 @@ class SBFParams(TrainingParams):
     exact_div_max_dim: int = param(4, lo=0, hi=10**4,
                                    doc="exact divergence up to this state dimension, Hutchinson above")
     hutchinson_probes: int = param(1, lo=1, hi=1000, doc="Rademacher probes per row above that dimension")
-    # architecture (both policies alike)
-    width: int = param(64, lo=4, hi=8192, doc="hidden width of each policy")
-    depth: int = param(2, lo=0, hi=64, doc="residual blocks of each policy")
-    time_dim: int = param(16, lo=2, hi=1024, doc="sinusoidal time-embedding size (even)")
-    act: str = param("silu", choices=("silu", "tanh", "softplus", "gelu", "elu", "relu"),
-                     doc="activation")
-    layernorm: bool = param(False, doc="pre-norm LayerNorm in the residual blocks")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.time_dim % 2:
-            raise ValueError(f"sbf: parameter 'time_dim' = {self.time_dim!r} is invalid; allowed: an even integer")
-
-
-# -- a policy's output and its x-divergence in one pass ---------------------------------------
-
-def _act_and_slope(module: nn.Module, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """An elementwise activation and its derivative at ``u`` (closed forms of torch's modules)."""
-    if isinstance(module, nn.SiLU):
-        s = torch.sigmoid(u)
-        return u * s, s * (1 + u * (1 - s))
-    if isinstance(module, nn.Tanh):
-        t = torch.tanh(u)
-        return t, 1 - t * t
-    if isinstance(module, nn.Softplus):
-        return module(u), torch.sigmoid(u * module.beta).where(u * module.beta <= module.threshold,
-                                                               torch.ones_like(u))
-    if isinstance(module, nn.GELU) and module.approximate == "none":
-        cdf = 0.5 * (1 + torch.erf(u * 0.7071067811865476))
-        return u * cdf, cdf + u * torch.exp(-0.5 * u * u) * 0.3989422804014327
-    if isinstance(module, nn.ELU):
-        e = torch.expm1(u.clamp(max=0)) * module.alpha
-        return torch.where(u > 0, u, e), torch.where(u > 0, torch.ones_like(u), e + module.alpha)
-    if isinstance(module, nn.ReLU):
-        return torch.relu(u), (u > 0).to(u.dtype)
-    raise ValueError(f"sbf: no closed-form derivative for activation {type(module).__name__}")
-
-
-def _layernorm_jvp(norm: nn.Module, h: torch.Tensor, th: torch.Tensor):
-    """LayerNorm output and its tangent; ``th`` has a probe axis: (B, P, W)."""
-    if isinstance(norm, nn.Identity):
-        return h, th
-    mu = h.mean(-1, keepdim=True)
-    c = h - mu
-    sd = torch.sqrt((c * c).mean(-1, keepdim=True) + norm.eps)
-    xhat = c / sd
-    dc = th - th.mean(-1, keepdim=True)
-    dxhat = (dc - xhat[:, None, :] * (xhat[:, None, :] * dc).mean(-1, keepdim=True)) / sd[:, None, :]
-    w = norm.weight if norm.weight is not None else 1.0
-    b = norm.bias if norm.bias is not None else 0.0
-    return xhat * w + b, dxhat * w
-
-
-def policy_and_divergence(net: ConditionalNet, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor,
-                          probes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(net(x, y, tau), ∇_x · net)`` for a :class:`ConditionalNet` whose output has x's size.
-
-    Tangents ``V`` (B, P, n) are pushed through the residual MLP alongside the values (the layers'
-    Jacobian-vector products in closed form). ``probes=None`` uses the n unit vectors, giving the
-    exact trace; Rademacher probes give Hutchinson's unbiased estimate ``mean_p v_pᵀ J v_p``.
-    Everything is differentiable by ordinary (first-order) autograd.
-    """
-    mlp = net.net
-    n = x.shape[1]
-    h = mlp.inp(net.inputs(x, y, tau))
-    w_x = mlp.inp.weight[:, :n]                             # (W, n): only x is differentiated
-    if probes is None:
-        th = w_x.t().unsqueeze(0).expand(x.shape[0], n, -1)  # (B, n, W)
-    else:
-        th = probes @ w_x.t()                                # (B, P, W)
-    for block in mlp.blocks:
-        u, tu = _layernorm_jvp(block.norm, h, th)
-        pre = block.lin1(u)
-        a, slope = _act_and_slope(block.act, pre)
-        ta = (tu @ block.lin1.weight.t()) * slope[:, None, :]
-        h = h + block.lin2(a)
-        th = th + ta @ block.lin2.weight.t()
-    f, slope = _act_and_slope(mlp.act, h)
-    out = mlp.out(f)
-    tout = (th * slope[:, None, :]) @ mlp.out.weight.t()     # (B, P, n): J v_p
-    if probes is None:
-        div = torch.diagonal(tout, dim1=1, dim2=2).sum(-1)
-    else:
-        div = (tout * probes).sum(-1).mean(-1)
-    return out, div
 
 
 # -- the bridge trainer -----------------------------------------------------------------------
@@ -166,13 +86,12 @@ class SchrodingerBridge:
     def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator) -> None:
         self.p, self.device, self.gen = p, device, gen
         self.dim_x, self.dim_y = dim_x, dim_y
-        self.K, self.g = p.sde_steps, p.g
+        self.K, self.g = p.steps, p.g
 
         def policy() -> ConditionalNet:
-            # time_scale/period suit unit time: the K midpoint labels get distinct features
             return ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
                                   layernorm=p.layernorm, zero_out=True, time_dim=p.time_dim,
-                                  time_scale=20.0, time_max_period=20.0).to(device)
+                                  time_scale=p.time_scale, time_max_period=p.time_max_period).to(device)
 
         self.fwd, self.bwd = policy(), policy()                 # Z and Ẑ, both start at zero
         self.ema_fwd = EMA(self.fwd, p.ema_decay, warmup=True) if p.ema_decay > 0 else None
@@ -236,7 +155,7 @@ class SchrodingerBridge:
         if not self.exact_div:
             probes = torch.randint(0, 2, (x.shape[0], self.p.hutchinson_probes, n), generator=self.gen,
                                    device=self.device).to(x.dtype) * 2 - 1
-        u, div = policy_and_divergence(net, x, yy, tau, probes)
+        u, div = net.value_and_divergence(x, yy, tau, probes)
         # every interval weighted alike (= the Δτ-weighted sum on a uniform grid): each label is
         # its own regression, and on a graded grid Δτ weights would starve the finest steps
         return (0.5 * (u * u).sum(-1) + self.g * div + (v * u).sum(-1)).mean()
@@ -281,15 +200,6 @@ class SchrodingerBridge:
         return self.simulate_forward(x0, y)[0][-1]
 
 
-def _derangement(n: int, gen: torch.Generator, device) -> torch.Tensor:
-    """A random permutation without fixed points (cyclic shift of a random order): no particle
-    is ever paired with its own observation in the independent coupling."""
-    order = torch.randperm(n, generator=gen, device=device)
-    sigma = torch.empty_like(order)
-    sigma[order] = order.roll(-1)
-    return sigma
-
-
 class SBF(LearnedFilter):
     """Schrödinger-bridge filter; hyper-parameters in :class:`SBFParams`.
 
@@ -301,7 +211,6 @@ class SBF(LearnedFilter):
     name = "sbf"
     Params = SBFParams
     online_iters_per_level: ClassVar[int] = 16
-    stochastic: ClassVar[bool] = True
 
     def build(self, dim_x: int, dim_y: int) -> None:
         self.bridge = SchrodingerBridge(dim_x, dim_y, self.params, device=self.device, gen=self.gen)
@@ -317,7 +226,7 @@ class SBF(LearnedFilter):
         last_b, last_f = [], []
         for s in range(stages):
             if br.trained_bwd:  # a fresh bridge starts from Z ≡ 0: no forward half-step
-                sig = _derangement(n, self.gen, self.device)  # tau = 1 pairs (X^σ(i), Y^i)
+                sig = derangement(n, self.gen)  # tau = 1 pairs (X^σ(i), Y^i)
                 keep = torch.randperm(n, generator=self.gen, device=self.device)[:m] if m < n else None
                 yi = y if keep is None else y[keep]
                 xi = x[sig] if keep is None else x[sig[keep]]

@@ -10,13 +10,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import Params, param
+from ..params import param
 from ..resampling import SCHEMES, ess, normalise_log_weights, resample
-from .base import Filter
+from .base import Filter, FilterParams
 
 
 @dataclass(frozen=True, kw_only=True)
-class SIRParams(Params):
+class SIRParams(FilterParams):
     owner = "sir"
     resampling: str = param("systematic", choices=tuple(SCHEMES), doc="resampling scheme")
     shuffle: bool = param(True, doc="randomly permute the resampled particles")
@@ -28,9 +28,9 @@ class SIR(Filter):
     requires_likelihood = True
 
     def _analysis(self, x, y, y_obs, log_likelihood):
-        logw = np.asarray(log_likelihood(y_obs, x), dtype=np.float64).reshape(-1)
+        logw = np.asarray(log_likelihood(y_obs, x), dtype=np.float64)
         if logw.shape != (len(x),):
-            raise ValueError(f"log_likelihood must return shape ({len(x)},), got {logw.shape}")
+            raise ValueError(f"{self.where()}: log_likelihood must return shape ({len(x)},), got {logw.shape}")
         w = normalise_log_weights(logw)
         idx = resample(w, len(x), self.rng, self.params.resampling)
         if self.params.shuffle:

@@ -36,7 +36,21 @@ def make(name: str, **params) -> StateSpaceModel:
     """Build a registered model; an unknown name or parameter raises ``ValueError``."""
     if name not in _REGISTRY:
         raise ValueError(f"unknown model {name!r}; available: {', '.join(available())}")
+    import inspect
+
+    factory = _REGISTRY[name]
     try:
-        return _REGISTRY[name](**params)
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # pragma: no cover - builtins
+        sig = None
+    if sig is not None and not any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
+        unknown = sorted(set(params) - set(sig.parameters))
+        if unknown:
+            known = ", ".join(k for k in sig.parameters) or "none"
+            raise ValueError(f"model {name!r} has no parameter(s) {', '.join(unknown)}; its parameters: {known}")
+    if name.startswith("lorenz63") and "dim" in params:
+        raise ValueError(f"model {name!r} has the fixed dimension 3; it takes no 'dim'")
+    try:
+        return factory(**params)
     except TypeError as exc:  # unknown keyword
         raise ValueError(f"model {name!r}: {exc}") from None

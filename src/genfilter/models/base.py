@@ -1,4 +1,4 @@
-"""The state-space model protocol (paper eq. 1): initial law, transition, observation.
+"""The state-space model protocol (paper ``eq:hmm``): initial law, transition, observation.
 
 A model is three vectorised methods over particles (rows): ``sample_initial(N, rng)``,
 ``transition(x, rng)`` (one analysis interval, noise included) and ``observe(x, rng)``
@@ -8,30 +8,16 @@ or a ``torch.Generator`` (CPU), never global state. Everything is float64 NumPy.
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
 
-__all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "as_numpy_rng"]
+from .._validate import check_array, check_int
+from ..errors import ModelOutputError
 
-Rng = "np.random.Generator | torch.Generator"
-
-
-def as_numpy_rng(rng) -> np.random.Generator:
-    """A NumPy Generator from a NumPy Generator, a torch.Generator or an int seed."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, (int, np.integer)):
-        return np.random.default_rng(int(rng))
-    try:
-        import torch
-        if isinstance(rng, torch.Generator):
-            # draw a 63-bit seed from the torch generator: deterministic given its state
-            seed = int(torch.randint(0, 2**62, (1,), generator=rng).item())
-            return np.random.default_rng(seed)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
-    raise TypeError(f"rng must be a numpy.random.Generator or torch.Generator, got {type(rng).__name__}")
+__all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "model_output",
+           "checked_transition", "checked_observe", "checked_log_likelihood"]
 
 
 def standard_normal(rng, shape: tuple[int, ...]) -> np.ndarray:
@@ -60,6 +46,9 @@ class StateSpaceModel:
     dim_y: int
     n_steps: int = 20
     reference_method: str | None = None
+    # coordinates whose sign tells a particle's mode, for the mode-switching metric (None: not bimodal
+    # by sign, or unknown)
+    mode_coordinates: tuple[int, ...] | None = None
 
     # -- the three required pieces -------------------------------------------------------------
     def sample_initial(self, n: int, rng) -> np.ndarray:
@@ -106,27 +95,79 @@ class StateSpaceModel:
         return check_array(x, self.dim_x, what)
 
     def simulate_truth(self, n_steps: int, rng) -> tuple[np.ndarray, np.ndarray]:
-        """A true trajectory (n_steps+1, n) and its observations (n_steps, m)."""
+        """A true trajectory (n_steps+1, n) and its observations (n_steps, m), every output checked."""
         x = np.empty((n_steps + 1, self.dim_x))
         y = np.empty((n_steps, self.dim_y))
-        x[0] = self.sample_truth_initial(rng)
+        x0 = np.asarray(self.sample_truth_initial(rng), dtype=np.float64).reshape(-1)
+        x[0] = model_output(x0[None, :], (1, self.dim_x), f"model {self.name!r}: sample_truth_initial")[0]
         for t in range(n_steps):
-            x[t + 1] = self.transition_truth(x[t:t + 1], rng)[0]
-            y[t] = self.observe(x[t + 1:t + 2], rng)[0]
+            x[t + 1] = checked_transition(self, x[t:t + 1], rng, t + 1, truth=True)[0]
+            y[t] = checked_observe(self, x[t + 1:t + 2], rng, t + 1)[0]
         return x, y
 
 
-def check_array(a, dim: int, what: str, *, min_rows: int = 1) -> np.ndarray:
-    """``a`` as a finite float64 array of shape (N, dim) with N >= min_rows, else ValueError."""
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ValueError(f"{what} must have shape (N, {dim}), got {arr.shape}")
-    if arr.shape[0] < min_rows:
-        raise ValueError(f"{what} needs at least {min_rows} rows (particles), got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.sum(~np.isfinite(arr).all(axis=1)))
-        raise ValueError(f"{what} contains NaN or inf in {bad} row(s)")
+def model_output(value, shape: tuple[int, int], what: str) -> np.ndarray:
+    """A model function's output as a finite float64 array of exactly ``shape``, else
+    :class:`ModelOutputError` naming the function and step (``what``)."""
+    if np.iscomplexobj(value):
+        raise ModelOutputError(f"{what} returned complex values")
+    arr = check_array(value, shape[1], what, rows=shape[0], error=ModelOutputError)
     return arr
+
+
+def checked_transition(model, x, rng, t: int, *, truth: bool = False) -> np.ndarray:
+    fn = model.transition_truth if truth else model.transition
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = fn(x, rng)
+    if truth:
+        own = type(model).transition_truth is not StateSpaceModel.transition_truth
+        own = own and getattr(model, "_trans_truth", True) is not None   # FunctionModel without one
+        name = "transition_truth" if own else "transition (simulating the truth)"
+    else:
+        name = "transition"
+    return model_output(out, x.shape, f"model {model.name!r}: {name} at step {t}")
+
+
+def checked_observe(model, x, rng, t: int) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = model.observe(x, rng)
+    if np.ndim(out) == 1 and model.dim_y == 1 and len(x) > 1:
+        out = np.asarray(out)[:, None]
+    return model_output(out, (len(x), model.dim_y), f"model {model.name!r}: observe at step {t}")
+
+
+def checked_log_likelihood(model: StateSpaceModel) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """``model.log_likelihood`` with its output checked: shape (N,), real, no NaN (-inf allowed)."""
+    def ll(y, x):
+        out = np.asarray(model.log_likelihood(y, x))
+        what = f"model {model.name!r}: log_likelihood"
+        if np.iscomplexobj(out) or out.dtype == object:
+            raise ModelOutputError(f"{what} must return real numbers, got dtype {out.dtype}")
+        out = out.astype(np.float64)
+        if out.shape != (len(x),):
+            raise ModelOutputError(f"{what} must return shape ({len(x)},), got {out.shape}")
+        if np.isnan(out).any() or np.isposinf(out).any():
+            raise ModelOutputError(f"{what} returned NaN or +inf for {int(np.sum(~np.isfinite(out) & (out != -np.inf)))}"
+                                   " particle(s)")
+        return out
+    return ll
+
+
+def check_model_numbers(owner: str, *, positive: dict | None = None, finite: dict | None = None,
+                        n_steps=None) -> int | None:
+    """Validate a model's constructor arguments: ``positive`` values finite and > 0, ``finite``
+    values finite (scalars or arrays), ``n_steps`` an integer >= 1 (returned)."""
+    for key, val in (positive or {}).items():
+        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(val) or not val > 0:
+            raise ValueError(f"{owner}: {key} must be a finite number > 0, got {val!r}")
+    for key, val in (finite or {}).items():
+        arr = np.asarray(val, dtype=np.float64) if val is not None else np.zeros(1)
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{owner}: {key} must be finite, got {val!r}")
+    if n_steps is not None:
+        return check_int(n_steps, f"{owner}: n_steps", lo=1)
+    return None
 
 
 class FunctionModel(StateSpaceModel):
@@ -136,9 +177,12 @@ class FunctionModel(StateSpaceModel):
                  observe: Callable, log_likelihood: Callable | None = None,
                  transition_truth: Callable | None = None, sample_truth_initial: Callable | None = None,
                  n_steps: int = 20, name: str = "custom") -> None:
-        if int(dim_x) < 1 or int(dim_y) < 1:
-            raise ValueError(f"dim_x and dim_y must be >= 1, got {dim_x}, {dim_y}")
-        self.dim_x, self.dim_y, self.n_steps, self.name = int(dim_x), int(dim_y), int(n_steps), name
+        dim_x, dim_y = check_int(dim_x, "from_functions: dim_x", lo=1), check_int(dim_y, "from_functions: dim_y", lo=1)
+        n_steps = check_model_numbers("from_functions", n_steps=n_steps)
+        for key, fn in (("sample_initial", sample_initial), ("transition", transition), ("observe", observe)):
+            if not callable(fn):
+                raise ValueError(f"from_functions: {key} must be a callable, got {type(fn).__name__}")
+        self.dim_x, self.dim_y, self.n_steps, self.name = dim_x, dim_y, n_steps, name
         self._init, self._trans, self._obs = sample_initial, transition, observe
         self._ll, self._trans_truth, self._init_truth = log_likelihood, transition_truth, sample_truth_initial
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import standard_normal
+from .base import check_model_numbers, standard_normal
 from .gaussian import AdditiveGaussianObservation
 
 
@@ -34,9 +34,10 @@ class LinearGaussian(AdditiveGaussianObservation):
             raise ValueError(f"linear-gaussian model: A must have shape ({n}, {n}), got {self.A.shape}")
         if self.H.shape != (m, n):
             raise ValueError(f"linear-gaussian model: H must have shape ({m}, {n}), got {self.H.shape}")
-        for key, val in (("state_std", state_std), ("obs_std", obs_std), ("initial_std", initial_std)):
-            if not val > 0:
-                raise ValueError(f"linear-gaussian model: {key} must be > 0, got {val!r}")
+        n_steps = check_model_numbers("linear-gaussian model", positive={"state_std": state_std, "obs_std": obs_std,
+                                      "initial_std": initial_std}, finite={"A": self.A, "H": self.H,
+                                      "initial_mean": initial_mean}, n_steps=n_steps)
+        self.n_steps = n_steps
         self.state_std, self.obs_std, self.initial_std = float(state_std), float(obs_std), float(initial_std)
         self.initial_mean = np.zeros(n) if initial_mean is None else np.asarray(initial_mean, float).reshape(n)
 

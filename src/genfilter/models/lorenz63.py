@@ -1,4 +1,4 @@
-"""Lorenz-63 with only the third component observed (paper §IV-E).
+"""Lorenz-63 with only the third component observed (paper ``sec:l63``).
 
 Two set-ups: ``lorenz63`` (the paper's code: one analysis interval = 10 RK4 substeps of 0.01,
 50 analysis steps, truth ``x_0 ~ N(0, 100 I)``) and ``lorenz63-euler`` (al-jarrah2025error: one
@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from .base import standard_normal
+from .._validate import check_int
+from .base import check_model_numbers, standard_normal
 from .gaussian import AdditiveGaussianObservation
 
 
@@ -57,6 +58,7 @@ def _rk4_rows(z: np.ndarray, dt: float, sigma: float = 10.0, rho: float = 28.0, 
 class Lorenz63(AdditiveGaussianObservation):
     name = "lorenz63"
     reference_method = "sir"
+    mode_coordinates = (0,)   # y sees x_3 only: the two modes are the signs of (x_1, x_2)
 
     def __init__(self, *, scheme: str = "rk4", substeps: int = 10, dt: float = 0.01,
                  sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0,
@@ -66,8 +68,10 @@ class Lorenz63(AdditiveGaussianObservation):
             raise ValueError(f"lorenz63: scheme must be 'rk4' or 'euler', got {scheme!r}")
         if truth_initial not in ("prior", "five"):
             raise ValueError(f"lorenz63: truth_initial must be 'prior' or 'five', got {truth_initial!r}")
-        if int(substeps) < 1 or not dt > 0:
-            raise ValueError("lorenz63: substeps must be >= 1 and dt > 0")
+        substeps = check_int(substeps, "lorenz63: substeps", lo=1)
+        n_steps = check_model_numbers("lorenz63", positive={"dt": dt, "state_std": state_std, "obs_std": obs_std,
+                                      "initial_std": initial_std}, finite={"sigma": sigma, "rho": rho, "beta": beta},
+                                      n_steps=n_steps)
         self.dim_x, self.dim_y = 3, 1
         self.scheme, self.substeps, self.dt = scheme, int(substeps), float(dt)
         self.params = dict(sigma=float(sigma), rho=float(rho), beta=float(beta))

@@ -1,4 +1,4 @@
-"""The quadratic-observation benchmark (paper §IV-C, eq. 12), any even dimension.
+"""The quadratic-observation benchmark (paper ``sec:dynamic``, ``eq:dynamic``), any even dimension.
 
 ``X_t = F X_{t-1} + sigma V``, ``Y_t = (x_1^2, x_3^2, ...) + gamma W`` with
 ``F = kron(I_b, [[a, -c], [c, a]])``, ``a = 0.9 * 0.99``, ``c = sqrt(1 - 0.9^2)``,
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .base import standard_normal
+from .base import check_model_numbers, standard_normal
 from .gaussian import AdditiveGaussianObservation
 
 
@@ -25,15 +25,21 @@ class Quadratic(AdditiveGaussianObservation):
                  initial_std: float = 1.0, n_steps: int = 20) -> None:
         if isinstance(dim, bool) or int(dim) != dim or dim < 2 or dim % 2:
             raise ValueError(f"quadratic model: dim must be an even integer >= 2, got {dim!r}")
-        for key, val in (("state_std", state_std), ("obs_std", obs_std), ("initial_std", initial_std)):
-            if not val > 0:
-                raise ValueError(f"quadratic model: {key} must be > 0, got {val!r}")
+        n_steps = check_model_numbers("quadratic model", positive={"state_std": state_std, "obs_std": obs_std,
+                                      "initial_std": initial_std}, finite={"a": a, "c": c}, n_steps=n_steps)
         self.dim_x, self.dim_y = int(dim), int(dim) // 2
         self.a, self.c = float(a), float(c)
         self.state_std, self.obs_std, self.initial_std = float(state_std), float(obs_std), float(initial_std)
         self.n_steps = int(n_steps)
         self.block = np.array([[self.a, -self.c], [self.c, self.a]])
-        self.F = np.kron(np.eye(self.dim_y), self.block)
+        # y sees x_1^2, x_3^2, ...: each block's posterior has two modes of opposite sign; the sign of
+        # the unobserved coordinate of each block tells them apart
+        self.mode_coordinates = tuple(range(1, self.dim_x, 2))
+
+    @property
+    def F(self) -> np.ndarray:
+        """The dense (n, n) transition matrix (built on request; transition applies the 2x2 blocks)."""
+        return np.kron(np.eye(self.dim_y), self.block)
 
     def sample_initial(self, n, rng):
         return self.initial_std * standard_normal(rng, (n, self.dim_x))

@@ -1,11 +1,17 @@
-"""Residual MLPs and the sinusoidal time embedding shared by every learned filter."""
+"""Residual MLPs and the sinusoidal time embedding shared by every learned filter.
+
+Besides the values, :class:`ResMLP` pushes tangent vectors through itself in closed form
+(forward-mode Jacobian-vector products written out per layer, :meth:`ResMLP.jvp`), so that
+:meth:`ConditionalNet.value_and_divergence` gives a network's x-divergence with only first-order
+autograd for the parameter gradient (SBF's implicit score matching).
+"""
 from __future__ import annotations
 
 
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "ResidualBlock", "ResMLP", "TimeEmbedding", "ConditionalNet"]
+__all__ = ["ACTIVATIONS", "ResidualBlock", "ResMLP", "TimeEmbedding", "ConditionalNet", "count_parameters"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "gelu": nn.GELU,
                "softplus": nn.Softplus}
@@ -15,6 +21,43 @@ def activation(name: str) -> nn.Module:
     if name not in ACTIVATIONS:
         raise ValueError(f"unknown activation {name!r}; choose from {', '.join(ACTIVATIONS)}")
     return ACTIVATIONS[name]()
+
+
+def _act_and_slope(module: nn.Module, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """An elementwise activation and its derivative at ``u`` (closed forms of torch's modules)."""
+    if isinstance(module, nn.SiLU):
+        s = torch.sigmoid(u)
+        return u * s, s * (1 + u * (1 - s))
+    if isinstance(module, nn.Tanh):
+        t = torch.tanh(u)
+        return t, 1 - t * t
+    if isinstance(module, nn.Softplus):
+        return module(u), torch.sigmoid(u * module.beta).where(u * module.beta <= module.threshold,
+                                                               torch.ones_like(u))
+    if isinstance(module, nn.GELU) and module.approximate == "none":
+        cdf = 0.5 * (1 + torch.erf(u * 0.7071067811865476))
+        return u * cdf, cdf + u * torch.exp(-0.5 * u * u) * 0.3989422804014327
+    if isinstance(module, nn.ELU):
+        e = torch.expm1(u.clamp(max=0)) * module.alpha
+        return torch.where(u > 0, u, e), torch.where(u > 0, torch.ones_like(u), e + module.alpha)
+    if isinstance(module, nn.ReLU):
+        return torch.relu(u), (u > 0).to(u.dtype)
+    raise ValueError(f"no closed-form derivative for activation {type(module).__name__}")
+
+
+def _norm_and_tangent(norm: nn.Module, h: torch.Tensor, th: torch.Tensor):
+    """LayerNorm (or identity) output and its tangent; ``th`` has a probe axis: (B, P, W)."""
+    if isinstance(norm, nn.Identity):
+        return h, th
+    mu = h.mean(-1, keepdim=True)
+    c = h - mu
+    sd = torch.sqrt((c * c).mean(-1, keepdim=True) + norm.eps)
+    xhat = c / sd
+    dc = th - th.mean(-1, keepdim=True)
+    dxhat = (dc - xhat[:, None, :] * (xhat[:, None, :] * dc).mean(-1, keepdim=True)) / sd[:, None, :]
+    w = norm.weight if norm.weight is not None else 1.0
+    b = norm.bias if norm.bias is not None else 0.0
+    return xhat * w + b, dxhat * w
 
 
 class ResidualBlock(nn.Module):
@@ -28,6 +71,13 @@ class ResidualBlock(nn.Module):
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return h + self.lin2(self.act(self.lin1(self.norm(h))))
 
+    def jvp(self, h: torch.Tensor, th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The block's output and the tangents ``th`` (B, P, W) pushed through it."""
+        u, tu = _norm_and_tangent(self.norm, h, th)
+        a, slope = _act_and_slope(self.act, self.lin1(u))
+        ta = (tu @ self.lin1.weight.t()) * slope[:, None, :]
+        return h + self.lin2(a), th + ta @ self.lin2.weight.t()
+
 
 class ResMLP(nn.Module):
     """Input layer, ``depth`` residual blocks, activation, output layer.
@@ -39,6 +89,7 @@ class ResMLP(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, *, width: int = 64, depth: int = 2, act: str = "silu",
                  layernorm: bool = False, zero_out: bool = True) -> None:
         super().__init__()
+        self.width = width
         self.inp = nn.Linear(in_dim, width)
         self.blocks = nn.Sequential(*[ResidualBlock(width, act, layernorm) for _ in range(depth)])
         self.act = activation(act)
@@ -48,10 +99,30 @@ class ResMLP(nn.Module):
             nn.init.zeros_(self.out.bias)
 
     def features(self, z: torch.Tensor) -> torch.Tensor:
+        """The last hidden layer (after the final activation): what the output layer reads."""
         return self.act(self.blocks(self.inp(z)))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.out(self.features(z))
+
+    def jvp(self, z: torch.Tensor, tz: torch.Tensor | None = None, *,
+            k: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(f(z), J v)`` for tangents ``v`` of the first ``k`` inputs, the others held fixed.
+
+        ``tz`` (B, P, k) holds P tangent vectors per row; ``None`` uses the k unit vectors
+        (``P = k``, so ``J v`` is the (B, k, out) transposed Jacobian block). Returns the output
+        (B, out) and ``J v`` (B, P, out), differentiable by first-order autograd.
+        """
+        if tz is None and k is None:
+            raise ValueError("jvp needs tangents tz or the number k of differentiated inputs")
+        k = tz.shape[-1] if tz is not None else k
+        w = self.inp.weight[:, :k]                                   # (W, k)
+        th = w.t().unsqueeze(0).expand(z.shape[0], k, -1) if tz is None else tz @ w.t()
+        h = self.inp(z)
+        for block in self.blocks:
+            h, th = block.jvp(h, th)
+        f, slope = _act_and_slope(self.act, h)
+        return self.out(f), (th * slope[:, None, :]) @ self.out.weight.t()
 
 
 class TimeEmbedding(nn.Module):
@@ -74,12 +145,18 @@ class TimeEmbedding(nn.Module):
 
 
 class ConditionalNet(nn.Module):
-    """A ResMLP on ``concat(x, y[, emb(tau)])``: the conditioning networks of OTF, FMF, SIF, SBF."""
+    """A ResMLP on ``concat(x, y[, emb(tau)])``: the conditioning networks of OTF, FMF, SIF, SBF.
+
+    Called as ``net(x, y[, tau])``: x (B, dim_x), y (B or 1, dim_y; one row is broadcast), tau a
+    scalar or (B,). :meth:`features` and :meth:`head` split the call for filters that read the
+    hidden layer with heads of their own; :meth:`value_and_divergence` adds the x-divergence.
+    """
 
     def __init__(self, dim_x: int, dim_y: int, out_dim: int, *, width: int = 64, depth: int = 2,
                  act: str = "silu", layernorm: bool = False, zero_out: bool = True,
                  time_dim: int = 0, time_scale: float = 100.0, time_max_period: float = 50.0) -> None:
         super().__init__()
+        self.dim_x, self.dim_y, self.out_dim, self.width = dim_x, dim_y, out_dim, width
         self.embed = TimeEmbedding(time_dim, time_scale, time_max_period) if time_dim else None
         self.net = ResMLP(dim_x + dim_y + time_dim, out_dim, width=width, depth=depth, act=act,
                           layernorm=layernorm, zero_out=zero_out)
@@ -95,11 +172,31 @@ class ConditionalNet(nn.Module):
             parts.append(self.embed(tau.expand(x.shape[0]) if tau.dim() == 0 else tau))
         return torch.cat(parts, dim=-1)
 
+    def features(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        """The hidden features (B, width) that the output head reads."""
+        return self.net.features(self.inputs(x, y, tau))
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        """The output layer on :meth:`features`: ``head(features(x, y, tau)) == net(x, y, tau)``."""
+        return self.net.out(h)
+
     def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
         return self.net(self.inputs(x, y, tau))
+
+    def value_and_divergence(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None,
+                             probes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(net(x, y, tau), ∇_x · net)`` for a network whose output has x's size.
+
+        ``probes=None`` pushes the dim_x unit vectors (the exact trace); Rademacher ``probes``
+        (B, P, dim_x) give Hutchinson's unbiased estimate ``mean_p v_pᵀ J v_p``.
+        """
+        if self.out_dim != self.dim_x:
+            raise ValueError(f"a divergence needs out_dim == dim_x, got {self.out_dim} and {self.dim_x}")
+        out, jv = self.net.jvp(self.inputs(x, y, tau), probes, k=self.dim_x)
+        if probes is None:
+            return out, torch.diagonal(jv, dim1=1, dim2=2).sum(-1)
+        return out, (jv * probes).sum(-1).mean(-1)
 
 
 def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
-
-

@@ -10,7 +10,7 @@ from typing import Callable, Iterable
 import torch
 from torch import nn
 
-from ..filters.base import NonFiniteError
+from ..errors import NonFiniteError
 
 __all__ = ["OptimConfig", "EMA", "make_optimizer", "make_schedule", "check_finite", "fit"]
 

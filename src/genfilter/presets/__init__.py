@@ -1,8 +1,8 @@
 """Shipped and tuned hyper-parameter presets.
 
 A preset is a JSON file ``{"filters": {name: {"params": {...}, "expected": {...}, "source": "..."}}}``.
-``default.json`` ships with the package; tuning (``genfilter tune``) writes new files. ``preset``
-may be a shipped name (``"default"``) or a path to a JSON file. ``expected`` records the scores a
+Shipped presets are the ``*.json`` files of this folder (none ship yet: tuning writes them);
+``preset`` is a shipped name or a path to a JSON file. ``expected`` records the scores a
 preset reached when it was made (DAPPER's habit), so a user can see what to expect.
 """
 from __future__ import annotations

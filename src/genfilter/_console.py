@@ -1,0 +1,77 @@
+"""Terminal output of the ``genfilter`` command: progress bars and tables (rich)."""
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+__all__ = ["progress_bar", "table", "DriverProgress", "warn"]
+
+
+def warn(message: str) -> None:
+    print(f"genfilter: {message}", file=sys.stderr)
+
+
+def progress_bar():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description:<30}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("eta"), TimeRemainingColumn(), transient=False)
+
+
+class DriverProgress:
+    """Renders the driver's events: one bar for all runs (done / failed, ETA), one per running run
+    (its analysis steps) and one per reference being computed."""
+
+    def __init__(self, prog) -> None:
+        self.prog, self.tasks, self.overall = prog, {}, None
+
+    def __call__(self, ev) -> None:
+        p = self.prog
+        if self.overall is None:
+            self.overall = p.add_task("runs", total=ev.total)
+        label = f"{ev.spec.filter} N={ev.spec.n_particles} s={ev.spec.seed}" if ev.spec is not None else ""
+        if ev.kind == "reference":
+            key = ("ref", id(ev.spec))
+            if key not in self.tasks:
+                self.tasks[key] = p.add_task(f"reference {ev.spec.model} s={ev.spec.seed}", total=max(ev.n_steps, 1))
+            p.update(self.tasks[key], completed=ev.step)
+            if ev.total > 12 and ev.step >= ev.n_steps:
+                p.remove_task(self.tasks.pop(key))
+        elif ev.kind == "start":
+            self.tasks[id(ev.spec)] = p.add_task(label + (" (ref prior)" if ev.spec.prior == "reference" else ""),
+                                                 total=None)
+        elif ev.kind == "step":
+            p.update(self.tasks[id(ev.spec)], completed=ev.step, total=ev.n_steps)
+        elif ev.kind in ("done", "skipped"):
+            if id(ev.spec) in self.tasks:
+                t = self.tasks.pop(id(ev.spec))
+                if ev.total > 12:      # a sweep: keep the screen to the runs in flight
+                    p.remove_task(t)
+                else:
+                    p.update(t, completed=p.tasks[t].total or 1, total=p.tasks[t].total or 1)
+        if ev.kind in ("done", "skipped", "queued", "start"):
+            failed = f", {ev.failed} failed" if ev.failed else ""
+            p.update(self.overall, completed=ev.done, description=f"runs ({ev.running} running{failed})")
+
+
+def table(rows: list[dict[str, Any]], title: str) -> None:
+    """The summary table of compare/run/bench: one row per filter (failed rows say why)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    extra = any("analysis_ratio" in r for r in rows)
+    paper = any("paper_ratio" in r for r in rows)
+    cols = ("filter", "aa-SW2", "floor", "error/floor") + (("paper e/f",) if paper else ()) + (
+        ("analysis-only e/f",) if extra else ()) + ("online s/step", "spin-up s")
+    for col in cols:
+        t.add_column(col, justify="left" if col == "filter" else "right")
+    for r in rows:
+        if r.get("status") == "failed":
+            t.add_row(r["filter"], "failed", *[""] * (len(cols) - 3), str(r.get("reason", ""))[:70])
+            continue
+        mid = ((f"{r['paper_ratio']:.2f}",) if paper else ()) + (
+            (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ())
+        t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
+                  f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
+    Console(stderr=False).print(t)

@@ -1,0 +1,46 @@
+"""PyTorch device and thread helpers (one home for every layer that needs them)."""
+from __future__ import annotations
+
+import os
+
+__all__ = ["resolve_device", "set_threads", "synchronize"]
+
+
+def resolve_device(device: str | None) -> str:
+    """'cpu', 'cuda', 'cuda:K' or 'auto' (CUDA when available) -> a torch device string.
+
+    A CUDA device without a GPU raises ``ValueError`` at once (before any expensive work).
+    """
+    import torch
+
+    if device in (None, "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    device = str(device)
+    if device == "cpu":
+        return device
+    if device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit()):
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} requested but no CUDA device is available; use device='cpu'")
+        if ":" in device and int(device[5:]) >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) present")
+        return device
+    raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:K' or 'auto', got {device!r}")
+
+
+def set_threads(n: int | None) -> int:
+    """Set PyTorch's intra-op thread count (``None``: all cores); returns the count set."""
+    import torch
+
+    if n is not None and (isinstance(n, bool) or int(n) != n or n < 1):
+        raise ValueError(f"threads must be an integer >= 1, got {n!r}")
+    count = int(n) if n is not None else max(1, os.cpu_count() or 1)
+    torch.set_num_threads(count)
+    return count
+
+
+def synchronize(device: str) -> None:
+    """Wait for queued CUDA work (timings around an analysis step); a no-op on the CPU."""
+    if device.startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize(device)

@@ -1,0 +1,30 @@
+"""The exceptions genfilter raises beyond ``ValueError`` for bad input (DESIGN §1: the bottom layer).
+
+Every one names the filter (or model function) and the analysis step in its message, so a failed
+run's record says what went wrong where. All derive from :class:`GenfilterError`, so a caller
+can catch a failed run without catching programming errors.
+"""
+from __future__ import annotations
+
+__all__ = ["GenfilterError", "NonFiniteError", "InversionError", "DivergenceError", "ModelOutputError"]
+
+
+class GenfilterError(Exception):
+    """Base of the run-time failures of a filter or a model (not of bad arguments)."""
+
+
+class NonFiniteError(GenfilterError, FloatingPointError):
+    """Training or transport produced NaN/inf."""
+
+
+class InversionError(GenfilterError, RuntimeError):
+    """A triangular map could not be inverted to the required residual."""
+
+
+class DivergenceError(GenfilterError, FloatingPointError):
+    """An analysis ensemble left the range of its forecast by far more than a stated multiple of
+    the forecast spread: the filter diverged (finite but meaningless values)."""
+
+
+class ModelOutputError(GenfilterError, ValueError):
+    """A model function returned an array of the wrong shape, type or with NaN/inf."""

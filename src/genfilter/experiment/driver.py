@@ -1,0 +1,184 @@
+"""The one driver behind ``compare``, ``bench`` (and sweeps): a list of :class:`RunSpec` in, one
+record per run out, each written to the store the moment its run ends (DESIGN §7).
+
+1. every spec is built and resolved first, so a bad value fails before any expensive work;
+2. runs already stored (``status == "ok"`` under the same hash) are skipped;
+3. runs sharing a truth (model, its parameters, seed, steps, reference size) share one reference,
+   computed once in this process (and cached on disk);
+4. the rest run in this process (``workers=1``) or in a pool of processes with one PyTorch thread
+   each; a failed run is a record with its reason, and Ctrl-C loses only the runs in flight.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from .spec import RunSpec, execute
+from .store import ResultStore, config_hash
+
+__all__ = ["run_specs", "Event", "prepare"]
+
+
+@dataclass
+class Event:
+    """A progress event: ``kind`` is "reference", "start", "step", "queued", "done" or "skipped"; the
+    counts are those at the time of the event."""
+
+    kind: str
+    spec: RunSpec | None = None
+    record: dict | None = None
+    done: int = 0
+    failed: int = 0
+    total: int = 0
+    running: int = 0
+    step: int = 0
+    n_steps: int = 0
+    elapsed: float = 0.0
+
+
+@dataclass
+class _Planned:
+    spec: RunSpec
+    key: str
+    group: tuple
+    model: Any
+
+
+def prepare(specs: Sequence[RunSpec]) -> list[_Planned]:
+    """Build and resolve every spec (``ValueError`` on the first bad one, naming it)."""
+    from .. import reference as refmod
+    from .run import check_memory
+
+    out = []
+    for spec in specs:
+        if not isinstance(spec, RunSpec):
+            raise ValueError(f"expected RunSpec objects, got {type(spec).__name__}")
+        model, flt = spec.build()
+        n_steps = spec.n_steps if spec.n_steps is not None else model.n_steps
+        check_memory(model, spec.n_particles, n_steps, False, refmod.resolved_size(model, spec.reference_size))
+        out.append(_Planned(spec, config_hash(spec.config(model, flt)), spec.reference_group(model), model))
+    return out
+
+
+def _reference(plan: _Planned, memo: dict, emit: Callable):
+    """The shared reference of ``plan``'s group, computed once (progress as "reference" events)."""
+    from .. import reference as refmod
+    from .run import check_memory, simulate_observations
+
+    if plan.group not in memo:
+        spec, model = plan.spec, plan.model
+        n_steps = spec.n_steps if spec.n_steps is not None else model.n_steps
+        check_memory(model, spec.n_particles, n_steps, False, refmod.resolved_size(model, spec.reference_size))
+        method = refmod.method_for(model)
+        units = len(model.block_models() or []) if method == "block-sir" else (n_steps if method == "sir" else 1)
+        emit("reference", spec, step=0, n_steps=units)
+        _, obs = simulate_observations(model, n_steps, spec.seed)
+        memo[plan.group] = refmod.compute(model, obs, size=spec.reference_size, seed=spec.seed,
+                                          progress=lambda k: emit("reference", spec, step=k, n_steps=units))
+        emit("reference", spec, step=units, n_steps=units)
+    return memo[plan.group]
+
+
+def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, workers: int = 1,
+              threads: int | None = None, keep: bool = False, executor: str = "local",
+              scheduler: str | None = None, progress: Callable[[Event], None] | None = None) -> list[dict[str, Any]]:
+    """Run ``specs``; return their records in spec order (stored ones read back, ``"skipped": True``).
+
+    ``keep=True`` adds the :class:`~genfilter.experiment.run.RunResult` (particles, reference)
+    under ``"result"`` of each new record (kept in memory, not stored). ``executor="local"`` runs in
+    this process (``workers=1``) or a pool of ``workers`` processes; ``"dask"`` submits to the Dask
+    cluster at ``scheduler`` (or a new LocalCluster of ``workers`` processes). ``threads``: PyTorch
+    threads of an in-process run; pool and Dask workers use ``threads or 1`` each.
+    """
+    from .._validate import check_int
+
+    workers = check_int(workers, "workers", lo=1)
+    plans = prepare(specs)
+    records: dict[int, dict] = {}
+    todo: list[int] = []
+    for i, plan in enumerate(plans):
+        rec = store.get(plan.key) if store is not None and store.has(plan.key) else None
+        if rec is not None and plan.spec.save_particles and not store.particles_path(plan.key).exists():
+            rec = None   # stored, but its ensembles are wanted for a figure: run it again
+        if rec is not None:
+            records[i] = {**rec, "skipped": True}
+        else:
+            todo.append(i)
+    total, t0 = len(plans), time.perf_counter()
+    counts = {"done": len(records), "failed": 0, "running": 0}
+
+    def emit(kind, spec=None, record=None, **kw):
+        if progress:
+            progress(Event(kind, spec, record, counts["done"], counts["failed"], total, counts["running"],
+                           elapsed=time.perf_counter() - t0, **kw))
+
+    for i in records:
+        emit("skipped", plans[i].spec, records[i])
+    memo: dict = {}
+
+    def finish(i: int, rec: dict) -> None:
+        plan = plans[i]
+        rec = {**rec, "hash": plan.key, "tag": plan.spec.tag}
+        result = rec.pop("result", None)
+        particles = rec.pop("particles", None)
+        if store is not None:
+            if particles is not None:
+                store.write_particles(plan.key, particles, rec.get("truth"))
+            store.write(rec)
+        counts["done"] += 1
+        counts["failed"] += rec["status"] != "ok"
+        if result is not None:
+            rec["result"] = result
+        records[i] = rec
+        emit("done", plan.spec, rec)
+
+    if executor == "local" and (workers == 1 or len(todo) <= 1):
+        from .._torch import set_threads
+
+        if threads is not None:
+            set_threads(threads)
+        for i in todo:
+            plan = plans[i]
+            ref = _reference(plan, memo, emit)
+            counts["running"] = 1
+            emit("start", plan.spec)
+            rec = execute(plan.spec, keep=keep, reference=ref,
+                          progress=lambda k, T, s=plan.spec: emit("step", s, step=k, n_steps=T))
+            counts["running"] = 0
+            finish(i, rec)
+    else:
+        from .executors import make_pool
+
+        pool = make_pool(executor, min(workers, max(1, len(todo))), threads, scheduler) if todo else None
+        pending: dict = {}
+        n_workers = min(workers, max(1, len(todo)))
+
+        def collect(fut) -> None:
+            i = pending.pop(fut)
+            counts["running"] = min(n_workers, len(pending))
+            try:
+                rec = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker that died is a failed run
+                spec = plans[i].spec
+                rec = {"status": "failed", "filter": spec.filter, "seed": spec.seed, "n_particles": spec.n_particles,
+                       "reason": f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0]}
+            finish(i, rec)
+
+        try:
+            for i in sorted(todo, key=lambda i: str(plans[i].group)):   # one reference at a time, in the parent
+                ref = _reference(plans[i], memo, emit)
+                pending[pool.submit(plans[i].spec, ref, keep)] = i
+                counts["running"] = min(n_workers, len(pending))
+                emit("queued", plans[i].spec)
+                for fut in [f for f in pending if f.done()]:          # write what finished meanwhile
+                    collect(fut)
+            for fut in (pool.completed(list(pending)) if pending else ()):
+                collect(fut)
+        except BaseException:
+            if pool is not None:
+                pool.close(cancel=True)
+            raise
+        if pool is not None:
+            pool.close()
+    return [records[i] for i in range(total)]

@@ -1,0 +1,358 @@
+"""``genfilter reproduce``: every figure and table of the paper's §IV from one command.
+
+The four sweeps (dimension, ensemble size, online budget, Lorenz-63 ensemble size) and the two
+density figures run as one list of specs through the driver, into one store, so an interrupted
+reproduction resumes where it stopped and the workers stay busy across sweeps. The density
+figures reuse the sweeps' seed-0 runs (their ensembles are stored beside the records). Then
+every sweep is aggregated (mean ± standard error over seeds, beside the floor) into a Markdown
+and CSV table and a figure, the mode-switching rates are tabulated, the paper's claims are
+checked against our numbers, and ``RESULTS.md`` collects it all.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .aggregate import aggregate, markdown_table, write_csv
+from .driver import run_specs
+from .store import ResultStore
+from .sweep import PAPER_SWEEPS, Sweep, load_sweep
+
+__all__ = ["plan", "reproduce", "estimate", "COSTS"]
+
+# Density figures: (sweep, N) whose seed-0 runs keep their ensembles, per profile
+DENSITY = {"paper": {"particles": [10_000], "l63-particles": [100, 1000]},
+           "quick": {"particles": [1000], "l63-particles": [100, 1000]}}
+
+# Measured cost per run on this project's 2-core CPU, one PyTorch thread (genfilter bench, quadratic
+# n = 10, default budgets): spin-up seconds and online seconds per step at N = 10^3 and 10^4.
+COSTS = {
+    "enkf": ((0.0, 0.0005), (0.0, 0.0045)), "sir": ((0.0, 0.0004), (0.0, 0.0032)),
+    "otf": ((6.1, 0.42), (7.2, 0.48)), "krf": ((62.0, 2.21), (55.2, 3.14)),
+    "fmf": ((7.1, 0.24), (6.8, 0.25)), "sif-ode": ((6.0, 0.26), (5.0, 0.25)),
+    "sif-sde": ((11.6, 0.40), (5.2, 0.29)), "sbf": ((12.5, 0.80), (21.1, 1.67)),
+}
+DIM_EXPONENT = 0.5          # assumed growth of a learned filter's cost with n (networks are width-bound)
+REFERENCE_SECONDS = {"block-sir": 0.17, "sir": 0.8}   # per block-step of 10^5 / per step of 10^6 particles
+
+
+def plan(profile: str, *, seeds: int | None = None, filters: list[str] | None = None,
+         device: str = "cpu") -> tuple[list[Sweep], list]:
+    """The sweeps of ``profile`` and all their specs (density runs marked to keep their ensembles)."""
+    sweeps = [load_sweep(name, profile, seeds=seeds, filters=filters and [f for f in filters]) for name in PAPER_SWEEPS]
+    density = DENSITY.get(profile) or DENSITY.get("quick", {})
+    specs = []
+    for sw in sweeps:
+        for spec in sw.specs(device=device):
+            if spec.seed == 0 and spec.n_particles in density.get(sw.name, []) and sw.axis == "n_particles":
+                spec = dataclasses.replace(spec, save_particles=True)
+            specs.append(spec)
+    return sweeps, specs
+
+
+def _run_cost(spec) -> float:
+    (s3, o3), (s4, o4) = COSTS.get(spec.filter, ((10.0, 0.5), (10.0, 0.5)))
+    logn = (math.log10(spec.n_particles) - 3.0)
+    def interp(a, b):
+        if a <= 0 or b <= 0:
+            return max(a, b) * 10 ** logn
+        return a * (b / a) ** logn
+    spin, online = interp(s3, s4), interp(o3, o4)
+    if "spinup_iters" in spec.filter_params:     # a profile's shorter spin-up
+        from .. import filters
+
+        default = filters.get_class(spec.filter).Params().spinup_iters
+        spin *= spec.filter_params["spinup_iters"] / max(default, 1)
+    n = spec.model_params.get("dim", 3 if spec.model.startswith("lorenz") else 10)
+    scale = (n / 10) ** DIM_EXPONENT if spec.filter not in ("enkf", "sir") else n / 10
+    steps = spec.n_steps or 20
+    if spec.budget is not None:          # online iterations grow with the level (default ~ level 4)
+        online *= max(spec.budget, 0.25) / 4
+    return scale * (spin + (steps - 1) * online)
+
+
+def estimate(profile: str, workers: int = 2, **kw) -> dict[str, Any]:
+    """Run count and a cost estimate (hours on 2 cores and on ``workers`` workers) from :data:`COSTS`."""
+    sweeps, specs = plan(profile, **kw)
+    per_sweep = {}
+    for sw in sweeps:
+        mine = [s for s in specs if s.tag.startswith(sw.name + ":")]
+        run_s = sum(_run_cost(s) for s in mine)
+        groups = {(s.seed, s.n_steps, s.n_particles if sw.axis != "n_particles" else 0,
+                   tuple(sorted(s.model_params.items()))) for s in mine}
+        if sw.model.startswith("lorenz"):
+            size = (sw.reference_size or 1_000_000) / 1e6
+            ref_s = len({(s.seed,) for s in mine}) * (sw.n_steps or 50) * REFERENCE_SECONDS["sir"] * size
+        else:
+            blocks = [s.model_params.get("dim", 10) // 2 for s in mine]
+            ref_s = len(groups) * (sw.n_steps or 20) * REFERENCE_SECONDS["block-sir"] * float(np.mean(blocks))
+        per_sweep[sw.name] = {"runs": len(mine), "core_hours": (run_s + ref_s) / 3600}
+    total = sum(v["core_hours"] for v in per_sweep.values())
+    return {"profile": profile, "runs": len(specs), "sweeps": per_sweep, "core_hours": total,
+            "hours_on_2_cores": total / 2, f"hours_on_{workers}_workers": total / workers}
+
+
+def _x_value(sw: Sweep, rec: dict):
+    spec = rec.get("spec", {})
+    if sw.axis == "n_particles":
+        return spec.get("n_particles")
+    if sw.axis == "budget":
+        return spec.get("budget")
+    return spec.get("model_params", {}).get(sw.axis)
+
+
+def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, workers: int = 2,
+              threads: int | None = None, executor: str = "local", scheduler: str | None = None,
+              seeds: int | None = None, filters: list[str] | None = None, device: str = "cpu",
+              progress: Callable | None = None) -> Path:
+    """Run (or resume) every sweep of ``profile``, then write figures, tables and RESULTS.md to ``out``."""
+    t0 = time.perf_counter()
+    out = Path(out or f"results/reproduce-{profile}")
+    sweeps, specs = plan(profile, seeds=seeds, filters=filters, device=device)
+    store = ResultStore(out)
+    records = run_specs(specs, store, workers=workers, threads=threads, executor=executor, scheduler=scheduler,
+                        progress=progress)
+    wall = time.perf_counter() - t0
+    return write_results(out, profile, sweeps, specs, records, store, wall=wall, workers=workers)
+
+
+def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, store: ResultStore, *,
+                  wall: float, workers: int) -> Path:
+    """Tables, figures and RESULTS.md from the records of :func:`reproduce`."""
+    from .. import plots
+
+    fig_dir, tab_dir = out / "figures", out / "tables"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    tab_dir.mkdir(parents=True, exist_ok=True)
+    sections, aggregates = [], {}
+    for sw in sweeps:
+        mine = [r for r in records if str(r.get("tag", "")).startswith(sw.name + ":")]
+        rows = aggregate(mine, lambda r, sw=sw: _x_value(sw, r), x_name=sw.axis)
+        aggregates[sw.name] = rows
+        write_csv(rows, tab_dir / f"{sw.name}.csv")
+        md = markdown_table(rows, sw.axis)
+        (tab_dir / f"{sw.name}.md").write_text(md)
+        fig_rows = []
+        for r in rows:
+            if not r["seeds"]:
+                continue
+            x = r["online_seconds"] if sw.x_measure == "online_seconds" else r[sw.axis]
+            fig_rows.append({"filter": r["filter"], "x": x, "error": r["error"], "error_sem": r["error_sem"],
+                             "floor": r["floor"], "seeds": r["seeds"], "level": r[sw.axis] if sw.axis == "budget" else None})
+        fig = plots.sweep_figure(fig_rows, fig_dir / f"{sw.name}.png", x="x", xlabel=sw.x_label, logx=sw.log_x,
+                                 ring_zero=sw.axis == "budget", title=f"{sw.title} ({profile})")
+        sections.append((sw, md, fig))
+    density_figs = _density_figures(out, fig_dir, sweeps, specs, records, store, profile)
+    switching_md, switching_figs = _switching(aggregates, fig_dir, tab_dir, profile)
+    claims = check_claims(aggregates)
+    path = out / "RESULTS.md"
+    path.write_text(_results_md(profile, sweeps, sections, density_figs, switching_md, switching_figs, claims,
+                                records, wall, workers, out))
+    return path
+
+
+def _density_figures(out, fig_dir, sweeps, specs, records, store, profile) -> list[Path]:
+    """Paper Fig. density-quad and density-l63 from the stored ensembles of the seed-0 runs."""
+    from .. import models, plots
+    from .. import reference as refmod
+    from .run import RunResult, simulate_observations
+
+    def result_of(spec, rec):
+        particles = store.read_particles(rec["hash"])
+        if particles is None or rec["status"] != "ok":
+            return None
+        model = models.make(spec.model, **spec.model_params)
+        n_steps = rec["n_steps"]
+        _, obs = simulate_observations(model, n_steps, spec.seed)
+        ref = refmod.compute(model, obs, size=spec.reference_size, seed=spec.seed)
+        return RunResult(filter=rec["filter"], model=spec.model, n_particles=spec.n_particles, seed=spec.seed,
+                         error=np.asarray(rec["error"]), floor=np.asarray(rec["floor"]),
+                         seconds=np.asarray(rec["seconds"]), rmse=np.asarray(rec["rmse"]),
+                         spread=np.asarray(rec["spread"]), truth=np.asarray(rec["truth"]),
+                         observations=np.asarray(rec["observations"]), particles=particles, reference=ref)
+
+    by_spec = {id(s): r for s, r in zip(specs, records)}
+    figs = []
+    for sw in sweeps:
+        chosen = [s for s in specs if s.save_particles and s.tag.startswith(sw.name + ":")]
+        if not chosen:
+            continue
+        by_n: dict[int, dict] = {}
+        for s in chosen:
+            res = result_of(s, by_spec[id(s)])
+            if res is not None:
+                by_n.setdefault(s.n_particles, {})[s.filter] = res
+        if not by_n:
+            continue
+        if sw.model.startswith("lorenz"):
+            figs.append(plots.lorenz_density(by_n, fig_dir / "density-l63.png"))
+        else:
+            (n, results), = list(by_n.items())[:1]
+            T = len(next(iter(results.values())).error)
+            figs.append(plots.density_over_time(results, fig_dir / "density-quad.png", mark=max(1, (T * 2) // 3),
+                                                title=f"quadratic n = {sw.model_params.get('dim')}, N = {n} ({profile})"))
+    return figs
+
+
+def _switching(aggregates, fig_dir, tab_dir, profile):
+    """Mode switching and path crossings per filter (at each density N), beside the truth's switching."""
+    from .. import plots
+
+    lines, figs = [], []
+    density = DENSITY.get(profile) or DENSITY.get("quick", {})
+    points = [("particles", n) for n in density.get("particles", [])[:1]]
+    points += [("l63-particles", n) for n in density.get("l63-particles", [])]
+    for name, n in points:
+        rows = [r for r in aggregates.get(name, []) if r.get("n_particles") == n and r["seeds"]]
+        if not rows or all(not math.isfinite(r["switching"]) for r in rows):
+            continue
+        label = f"{name} at N = {n}"
+        lines.append(f"**{label}**: fraction of particles (x mode coordinates) changing sign between consecutive "
+                     "analyses, and fraction of neighbouring particle paths crossing; the truth's own switching "
+                     "beside them.\n")
+        lines.append("| filter | mode switches / step | path crossings / step | truth switches / step |")
+        lines.append("|---|---|---|---|")
+        for r in rows:
+            lines.append(f"| {r['filter']} | {_pm(r['switching'], r['switching_sem'])} | "
+                         f"{_pm(r['crossings'], r['crossings_sem'])} | {_pm(r['truth_switching'], None)} |")
+        lines.append("")
+        fig_rows = [{"filter": r["filter"], "switching": r["switching"], "switching_sem": r["switching_sem"],
+                     "crossings": r["crossings"], "crossings_sem": r["crossings_sem"],
+                     "truth_switching": r["truth_switching"]} for r in rows]
+        stem = f"switching-{name}-N{n}"
+        figs.append(plots.switching_figure(fig_rows, fig_dir / f"{stem}.png", title=f"{label} ({profile})"))
+        write_csv(rows, tab_dir / f"{stem}.csv")
+    md = "\n".join(lines)
+    (tab_dir / "switching.md").write_text(md)
+    return md, figs
+
+
+def _pm(v, s) -> str:
+    if v is None or not math.isfinite(v):
+        return "–"
+    return f"{v:.3f} ± {s:.3f}" if s is not None else f"{v:.3f}"
+
+
+LEARNED = ("otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf")
+
+
+def check_claims(aggregates: dict[str, list[dict]]) -> list[tuple[str, str, str]]:
+    """The paper's §IV claims as (claim, verdict, evidence), judged on our aggregates.
+
+    A difference counts only beyond two standard errors of both sides (where seeds allow one)."""
+    out = []
+
+    def table(name, axis):
+        t = {}
+        for r in aggregates.get(name, []):
+            if r["seeds"]:
+                t[(r["filter"], r[axis])] = r
+        return t
+
+    def below(a, b) -> bool:
+        sa, sb = a.get("error_sem") or 0.0, b.get("error_sem") or 0.0
+        return a["error"] + 2 * sa < b["error"] - 2 * sb
+
+    dim = table("dim", "dim")
+    dims = sorted({k[1] for k in dim})
+    if dims:
+        fails = [f"{f} at n={n}" for n in dims for f in LEARNED if (f, n) in dim and not all(
+            below(dim[(f, n)], dim[(b, n)]) for b in ("enkf", "sir") if (b, n) in dim)]
+        out.append(("Every generative filter lies well below the EnKF and SIR at every dimension (fig:sw2_dim)",
+                    "supported" if not fails else "contradicted" if len(fails) > len(dims) else "partly",
+                    "not clearly below at: " + ", ".join(fails) if fails else f"all of n = {dims}"))
+        if ("sir", dims[0]) in dim and ("sir", dims[-1]) in dim and ("enkf", dims[0]) in dim:
+            s0, s1 = dim[("sir", dims[0])]["error"], dim[("sir", dims[-1])]["error"]
+            e = [dim[("enkf", n)]["error"] for n in dims if ("enkf", n) in dim]
+            out.append(("SIR degrades quickly with n while the EnKF is nearly independent of n",
+                        "supported" if s1 > 1.3 * s0 and max(e) < 1.3 * min(e) else "not supported",
+                        f"SIR {s0:.3f} → {s1:.3f}; EnKF {min(e):.3f}–{max(e):.3f}"))
+        worst = [max((f for f in LEARNED if (f, n) in dim), key=lambda f: dim[(f, n)]["error"]) for n in dims
+                 if any((f, n) in dim for f in LEARNED)]
+        out.append(("SBF is the weakest generative filter across dimensions",
+                    "supported" if worst and worst.count("sbf") > len(worst) / 2 else "not supported",
+                    "weakest per n: " + ", ".join(f"n={n}: {w}" for n, w in zip(dims, worst))))
+    bud = table("budget", "budget")
+    if ("otf", 0) in bud and ("otf", 16) in bud:
+        r = bud[("otf", 0)]["error"] / bud[("otf", 16)]["error"]
+        out.append(("OTF's error falls about 2x from budget level 0 to the highest level (fig:sw2_time)",
+                    "supported" if r >= 1.6 else "not supported", f"level 0 / level 16 = {r:.2f}"))
+        gains = {f: bud[(f, 0)]["error"] / bud[(f, 16)]["error"] for f in LEARNED if (f, 0) in bud and (f, 16) in bud}
+        best16 = min((f for f in LEARNED if (f, 16) in bud), key=lambda f: bud[(f, 16)]["error"])
+        out.append(("SBF and KRF gain little from online refinement; a SIF attains the lowest error at the "
+                    "highest budget", "supported" if best16.startswith("sif") and gains.get("sbf", 1) < 1.2
+                    and gains.get("krf", 1) < 1.2 else "not supported",
+                    "level-0/level-16 ratios " + ", ".join(f"{f} {g:.2f}" for f, g in gains.items())
+                    + f"; best at level 16: {best16}"))
+    part = table("particles", "n_particles")
+    ns = sorted({k[1] for k in part})
+    if len(ns) > 1:
+        ratios = {f: [part[(f, n)]["ratio"] for n in ns if (f, n) in part] for f in LEARNED}
+        low = [f"{f} {min(v):.1f}" for f, v in ratios.items() if v and min(v) < 1.5]
+        out.append(("Every method's error depends only weakly on N and stays well above the floor (fig:sw2_N)",
+                    "supported" if not low else "partly",
+                    "error/floor ranges " + ", ".join(f"{f} {min(v):.1f}–{max(v):.1f}" for f, v in ratios.items() if v)))
+    l63 = table("l63-particles", "n_particles")
+    ns = sorted({k[1] for k in l63})
+    if ns:
+        n0 = ns[0]
+        ranked = sorted((f for f in LEARNED + ("enkf", "sir") if (f, n0) in l63), key=lambda f: l63[(f, n0)]["error"])
+        out.append((f"On Lorenz-63 OTF and KRF reach the lowest error at small N (N = {n0})",
+                    "supported" if set(ranked[:3]) >= {"otf", "krf"} else "not supported",
+                    "ranking: " + " < ".join(ranked)))
+    l63_ns = sorted({r["n_particles"] for r in aggregates.get("l63-particles", [])})
+    n_sw = 1000 if 1000 in l63_ns else (l63_ns[-1] if l63_ns else None)
+    sw = {r["filter"]: r for r in aggregates.get("l63-particles", []) if r["seeds"] and r.get("n_particles") == n_sw}
+    if all(f in sw and math.isfinite(sw[f]["switching"]) for f in ("otf", "krf", "fmf")):
+        keep = max(sw["otf"]["switching"], sw["krf"]["switching"])
+        switch = min(sw[f]["switching"] for f in ("fmf", "sif-ode", "sif-sde", "sbf") if f in sw)
+        out.append((f"OTF and KRF particles keep their mode while FMF/SIF/SBF particles switch (Lorenz-63, N = {n_sw})",
+                    "supported" if keep < switch else "not supported",
+                    ", ".join(f"{f} {sw[f]['switching']:.3f}" for f in sw if math.isfinite(sw[f]['switching']))
+                    + f"; truth {sw['otf']['truth_switching']:.3f}"))
+    return out
+
+
+def _results_md(profile, sweeps, sections, density_figs, switching_md, switching_figs, claims, records, wall,
+                workers, out: Path) -> str:
+    import torch
+
+    from .._version import __version__
+
+    ok = sum(r["status"] == "ok" for r in records)
+    failed = [r for r in records if r["status"] != "ok"]
+    rel = lambda p: os.path.relpath(p, out)  # noqa: E731
+    lines = [f"# genfilter reproduction of the paper's §IV — profile `{profile}`", "",
+             f"Made by `genfilter reproduce --profile {profile}` (genfilter {__version__}). "
+             f"{len(records)} runs ({ok} ok, {len(failed)} failed); wall time {wall / 60:.1f} min with {workers} "
+             f"worker(s) on {platform.platform()} ({os.cpu_count()} CPUs, PyTorch {torch.__version__}, "
+             f"Python {sys.version.split()[0]}). Every figure is the mean ± standard error over independent seeds, "
+             "each seed with its own truth, reference and spin-up; the sampling floor is dashed. A rerun of the "
+             "same command resumes: stored runs are skipped.", ""]
+    if profile != "paper":
+        lines += ["This is a reduced profile (smaller N, fewer steps and seeds, shorter spin-ups; see "
+                  "`src/genfilter/experiment/sweeps/`): it checks the machinery and the direction of the paper's "
+                  "claims, not their magnitudes. The `paper` profile runs the paper's sizes.", ""]
+    lines += ["## Claims of the paper, checked", "", "| claim | verdict | evidence |", "|---|---|---|"]
+    lines += [f"| {c} | {v} | {e} |" for c, v, e in claims]
+    lines += ["", "## Density figures", ""]
+    lines += [f"![{p.stem}]({rel(p)})" for p in density_figs]
+    for sw, md, fig in sections:
+        lines += ["", f"## {sw.title}", "", f"![{sw.name}]({rel(fig)})", "",
+                  f"Values: {sw.axis} ∈ {sw.values}; N = {sw.n_particles or 'as the axis'}; {sw.n_steps} steps; "
+                  f"{sw.seeds} seeds. Table as CSV: `tables/{sw.name}.csv`.", "", md]
+    lines += ["", "## Trajectory regularity", "", switching_md]
+    lines += [f"![{p.stem}]({rel(p)})" for p in switching_figs]
+    if failed:
+        lines += ["", "## Failed runs", "", "| filter | N | seed | tag | reason |", "|---|---|---|---|---|"]
+        lines += [f"| {r['filter']} | {r.get('n_particles')} | {r.get('seed')} | {r.get('tag', '')} | "
+                  f"{str(r.get('reason', ''))[:120]} |" for r in failed]
+    return "\n".join(lines) + "\n"

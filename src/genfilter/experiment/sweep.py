@@ -1,0 +1,150 @@
+"""Sweeps as data (paper Fig. sw2_*): one TOML file per sweep under ``sweeps/``, each with the
+profiles it runs at (``paper``: the paper's sizes; ``quick``: minutes on a laptop).
+
+A sweep file names the model (and fixed model parameters), the ``axis`` that varies — a model
+parameter such as ``dim``, ``n_particles`` or the online ``budget`` level — the filters, and per
+profile the ``values`` of the axis, ``n_particles``, ``n_steps``, ``seeds`` and optionally
+``reference_size`` and ``filter_params``. ``sweeps/profiles.toml`` holds settings that every
+sweep of a profile shares. Every (value, filter, seed) is one independent run with its own
+truth and its own spin-up (the filter's seed is the run's seed).
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .spec import RunSpec
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Sweep", "load_sweep", "available_sweeps", "profile_settings", "SWEEP_DIR", "PAPER_SWEEPS"]
+
+SWEEP_DIR = Path(__file__).resolve().parent / "sweeps"
+PAPER_SWEEPS = ("dim", "particles", "budget", "l63-particles")
+_AXES_OF_RUN = ("n_particles", "budget")
+
+
+def _read(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"sweep file {path}: {exc}") from None
+
+
+def profile_settings(profile: str) -> dict[str, Any]:
+    """The shared settings of ``profile`` (sweeps/profiles.toml)."""
+    data = _read(SWEEP_DIR / "profiles.toml")
+    if profile not in data:
+        raise ValueError(f"unknown profile {profile!r}; choose from {', '.join(sorted(data))}")
+    return data[profile]
+
+
+@dataclass
+class Sweep:
+    """One sweep at one profile: everything needed to make its run specs and its figure."""
+
+    name: str
+    profile: str
+    model: str
+    axis: str
+    values: list
+    filters: list[str]
+    n_particles: int | None
+    n_steps: int | None
+    seeds: int
+    model_params: dict = field(default_factory=dict)
+    filter_params: dict = field(default_factory=dict)
+    reference_size: int | None = None
+    title: str = ""
+    x_label: str = ""
+    x_measure: str | None = None
+    log_x: bool = False
+
+    def specs(self, *, device: str = "cpu", seed_offset: int = 0) -> list[RunSpec]:
+        """Every (value, filter, seed) as a :class:`RunSpec` tagged with this sweep's name."""
+        from .. import filters as gff
+
+        out = []
+        for value in self.values:
+            for name in self.filters:
+                has_budget = gff.get_class(name).has_budget
+                if self.axis == "budget" and not has_budget:
+                    continue
+                for s in range(seed_offset, seed_offset + self.seeds):
+                    mp = dict(self.model_params)
+                    n = self.n_particles
+                    budget = None
+                    if self.axis == "n_particles":
+                        n = int(value)
+                    elif self.axis == "budget":
+                        budget = int(value)
+                    else:
+                        mp[self.axis] = value
+                    fp = dict(self.filter_params.get(name, {}))
+                    if budget is not None:   # the level sets the online iterations
+                        fp.pop("online_iters", None)
+                    out.append(RunSpec(model=self.model, filter=name, n_particles=int(n or 1000),
+                                       n_steps=self.n_steps, seed=s, model_params=mp,
+                                       filter_params=fp, budget=budget,
+                                       device=device, reference_size=self.reference_size,
+                                       tag=f"{self.name}:{self.axis}={value}"))
+        return out
+
+    def x_of(self, spec: RunSpec):
+        """The axis value of one of this sweep's specs."""
+        if self.axis == "n_particles":
+            return spec.n_particles
+        if self.axis == "budget":
+            return spec.budget
+        return spec.model_params[self.axis]
+
+
+def available_sweeps() -> list[str]:
+    return sorted(p.stem for p in SWEEP_DIR.glob("*.toml") if p.stem != "profiles")
+
+
+def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | None = None,
+               filters: list[str] | None = None) -> Sweep:
+    """A shipped sweep by name (``dim``, ``particles``, ``budget``, ``l63-particles``) or a TOML
+    file of the same form, at ``profile``; ``seeds``/``filters`` override the file's."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = SWEEP_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise ValueError(f"unknown sweep {name_or_path!r}; shipped: {', '.join(available_sweeps())}, "
+                             "or give a .toml file")
+    elif not path.exists():
+        raise ValueError(f"sweep file {str(path)!r} does not exist")
+    data = _read(path)
+    for key in ("name", "model", "axis", "filters", "profiles"):
+        if key not in data:
+            raise ValueError(f"sweep file {path}: missing key {key!r}")
+    if profile not in data["profiles"]:
+        raise ValueError(f"sweep {data['name']!r} has no profile {profile!r} (has {', '.join(data['profiles'])})")
+    prof = data["profiles"][profile]
+    shared = profile_settings(profile) if (SWEEP_DIR / "profiles.toml").exists() else {}
+    fparams = {k: dict(v) for k, v in shared.get("filter_params", {}).items()}
+    for k, v in prof.get("filter_params", {}).items():
+        fparams.setdefault(k, {}).update(v)
+    if "values" not in prof or not prof["values"]:
+        raise ValueError(f"sweep {data['name']!r}, profile {profile!r}: no values for axis {data['axis']!r}")
+    names = filters or list(data["filters"])
+    from .. import filters as gff
+
+    for n in names:
+        gff.get_class(n)
+    sweep = Sweep(name=data["name"], profile=profile, model=data["model"], axis=data["axis"],
+                  values=list(prof["values"]), filters=names, n_particles=prof.get("n_particles"),
+                  n_steps=prof.get("n_steps"), seeds=int(seeds or prof.get("seeds", 1)),
+                  model_params=dict(data.get("model_params", {})), filter_params=fparams,
+                  reference_size=prof.get("reference_size"), title=data.get("title", data["name"]),
+                  x_label=data.get("x_label", data["axis"]), x_measure=data.get("x_measure"),
+                  log_x=bool(data.get("log_x", False)))
+    if sweep.axis not in _AXES_OF_RUN and sweep.n_particles is None:
+        raise ValueError(f"sweep {sweep.name!r}, profile {profile!r}: n_particles is needed")
+    return sweep

@@ -1,0 +1,274 @@
+"""Monotone triangular map of the Knothe–Rosenblatt filter (paper ``sec:KRF``, loss ``eq:KRF``).
+
+The paper writes the map ``S(y, x)``; here, as for every network in genfilter, the arguments
+are ``(x, y)``: ``S(x, y)``. In standardised units, component ``k = 1..n`` (each sees the whole
+``y``)::
+
+    S_k(x_<=k, y) = c_k(x_<k, y) + x_k * sum_q w_q r(g_k(x_k s_q; x_<k, y)),   r = softplus + eps
+
+i.e. ``c_k + int_0^{x_k} r(g_k(t)) dt`` by Gauss–Legendre quadrature on [0, 1] after the
+substitution ``t = x_k s``. The log-derivative in the loss is the *exact* derivative of this
+discretised map (the map that is inverted), in closed form::
+
+    dS_k/dx_k = sum_q w_q [ r(g_q) + x_k s_q sigmoid(g_q) dg/dt(x_k s_q) ],
+
+not ``r(g(x_k))`` (the derivative of the exact integral, not of the quadrature; the paper's
+code uses that and so maximises the likelihood of a map it does not invert).
+
+One network serves every component: a residual MLP ("trunk") on
+``[y, x * mask_<k, onehot(k)]`` evaluated for all k in one batched call, returning the shift
+``c_k`` and the parameters ``(u, a)`` of a small head that is cheap to evaluate at many ``t``::
+
+    g_k(t) = b + sum_j a_j tanh(u_j + v_j t)         (v shared, learned)
+
+so the quadrature and every root-finding iteration re-evaluate only the head; the trunk runs
+once per component. ``g`` is bounded in ``t``, so each ``S_k`` is linear in its far tails.
+
+Precision: the trunk always runs in its parameters' dtype (float32 by default). The head runs
+in the dtype of its inputs: :meth:`forward` takes ``head_dtype`` (float64 for diagnostics and
+tests), and :meth:`invert` solves with a float32 head first and polishes in float64 (below).
+
+Inversion (:meth:`invert`), for ``k = 1..n`` in turn and all particles at once: the trunk gives
+``(c_k, u, a)`` at the analysis ``x_<k`` (float32), then the 1-D equations
+``S_k(x_<k, xi, y) = z_k`` are solved by :func:`genfilter.roots.solve_increasing`:
+
+1. coarse, float32 head: expanding bracket from the start ``x_init[:, k]`` (first step 0.5),
+   then safeguarded Newton to ``|residual| <= 1e-5 (1 + |z_k - c_k|)``;
+2. polish, float64 head on the same float32 trunk outputs: up to three chord steps
+   ``xi -= f(xi) / slope`` with the float32 Newton slope, evaluating only particles above the
+   goal ``min(1e-9 (1 + |z_k - c_k|), tol / 100)``; the few left after that get a full float64
+   safeguarded solve from their current point (bracket step ``1e-5 (1 + |xi|)``).
+
+A float64 residual above ``tol`` raises :class:`genfilter.errors.InversionError`. Walking out
+from a start inside the data finds the root of the region where the map was trained (far
+outside it the fixed-node quadrature of a localised slope bump need not stay monotone, so a
+global bracket could hold spurious far roots); the walk ends by ``|xi| = |z_k - c_k| / eps`` at
+the latest (``|S_k - c_k| >= eps |xi|``).
+
+Tails: the map is identified only on the range of the training ``x_k``. Conditioned on an
+observation and an analysis ``x_<k`` where training pairs are sparse, the learned ``S_k`` can be
+flat (slope at ``eps``) beyond that range, and a tail ``z_k`` then lands ``|dz| / eps`` away.
+With ``bounds`` (the training range), a root outside it is replaced by the root of ``S_k``
+continued linearly from the crossed bound with slope ``max(dS_k/dx_k(bound), tail_slope)``, never
+further out than the learned root; roots inside the range are unchanged. With ``tail_z > 0`` the
+continuation is solved for ``z_k`` limited to ``[-tail_z, tail_z]``: a target far out in the
+reference's tail (``|z_k| = 16`` to ``570`` seen, where ``S(X^i, Y^i)`` was evaluated at an
+isolated forecast particle) then lands at most where ``z_k = +-tail_z`` would, instead of
+``|z_k|`` units beyond the data.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import InversionError
+from ..roots import solve_increasing
+from .mlp import ResMLP
+
+__all__ = ["MonotoneTriangularMap"]
+
+
+class MonotoneTriangularMap(nn.Module):
+    """``S(x, y)`` (the paper's ``S(y, x)``): n monotone components sharing one masked trunk.
+
+    See the module docstring for the parameterisation, the precision of each part and the
+    inversion. ``slope_floor`` is ``eps``, the minimum of ``r = softplus + eps``.
+    """
+
+    def __init__(self, dim_x: int, dim_y: int, *, width: int = 64, depth: int = 2, head_width: int = 32,
+                 quad_nodes: int = 8, slope_floor: float = 1e-2, act: str = "silu",
+                 layernorm: bool = False) -> None:
+        super().__init__()
+        self.n, self.m, self.h, self.eps = dim_x, dim_y, head_width, float(slope_floor)
+        self.trunk = ResMLP(dim_y + 2 * dim_x, 1 + 2 * head_width, width=width, depth=depth, act=act,
+                            layernorm=layernorm, zero_out=True)
+        # shared t-slopes of the head, spread so the tanh units cover standardised t in [-4, 4]
+        self.v = nn.Parameter(torch.linspace(-2.0, 2.0, head_width) + 0.1 * torch.randn(head_width))
+        # bias so that r(g) = 1 at initialisation: S starts as the identity of standardised x
+        self.b = nn.Parameter(torch.tensor(math.log(math.expm1(1.0 - self.eps))))
+        s, w = np.polynomial.legendre.leggauss(quad_nodes)
+        self.register_buffer("s", torch.tensor((s + 1) / 2, dtype=torch.float32))
+        self.register_buffer("w", torch.tensor(w / 2, dtype=torch.float32))
+        self.register_buffer("mask", torch.tril(torch.ones(dim_x, dim_x), diagonal=-1))  # mask[k, j] = j < k
+        self.register_buffer("onehot", torch.eye(dim_x))
+
+    # -- trunk: one call for all (particle, component) pairs ---------------------------------------
+    def context(self, x: torch.Tensor, y: torch.Tensor, k: int | None = None):
+        """Trunk outputs ``(c, u, a)`` for components ``k`` (all if None) given ``x_<k`` and ``y``.
+
+        ``y`` may have one row (broadcast). Shapes: all components -> (B, n), (B, n, H),
+        (B, n, H); one k -> (B,), (B, H), (B, H). Runs in the trunk's dtype.
+        """
+        B = x.shape[0]
+        wdt = self.trunk.inp.weight.dtype
+        x, y = x.to(wdt), y.to(wdt)
+        if y.shape[0] != B:
+            y = y.expand(B, -1)
+        if k is None:
+            inp = torch.cat([y[:, None, :].expand(B, self.n, self.m), x[:, None, :] * self.mask,
+                             self.onehot.expand(B, self.n, self.n)], dim=-1)
+        else:
+            inp = torch.cat([y, x * self.mask[k], self.onehot[k].expand(B, self.n)], dim=-1)
+        out = self.trunk(inp)
+        return out[..., 0], out[..., 1:1 + self.h], out[..., 1 + self.h:]
+
+    # -- head: the integral part and its exact x-derivative ---------------------------------------
+    def integral(self, u: torch.Tensor, a: torch.Tensor, xk: torch.Tensor, derivative: bool = True):
+        """``x_k sum_q w_q r(g(x_k s_q))`` and its exact derivative in ``x_k``; dtype follows ``u``.
+
+        ``u, a``: (..., H); ``xk``: (...). Returns two tensors of shape (...) (the second None
+        without ``derivative``). The sums over the tanh units are contractions (einsum), and
+        without autograd the (..., Q, H) buffer is reused in place: this evaluation is the inner
+        loop of the inversion.
+        """
+        dt = u.dtype
+        s, w, v, b = self.s.to(dt), self.w.to(dt), self.v.to(dt), self.b.to(dt)
+        t = xk[..., None] * s                                        # (..., Q)
+        pre = torch.addcmul(u[..., None, :], t[..., None], v)        # u_j + v_j t, (..., Q, H)
+        inplace = not torch.is_grad_enabled()
+        th = pre.tanh_() if inplace else torch.tanh(pre)
+        g = b + torch.einsum("...qh,...h->...q", th, a)            # (..., Q)
+        r = F.softplus(g) + self.eps
+        val = xk * (r * w).sum(-1)
+        if not derivative:
+            return val, None
+        av = a * v
+        th2 = th.square_() if inplace else th * th
+        g_t = av.sum(-1, keepdim=True) - torch.einsum("...qh,...h->...q", th2, av)  # dg/dt at the nodes
+        der = (w * (r + t * torch.sigmoid(g) * g_t)).sum(-1)         # d/dx [x sum_q w_q r(g(x s_q))]
+        return val, der
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, head_dtype: torch.dtype | None = None):
+        """``S(x, y)`` (B, n) and ``dS_k/dx_k`` (B, n) of the discretised map.
+
+        The trunk runs in its own dtype; the head in ``head_dtype`` (default: the trunk's).
+        """
+        c, u, a = self.context(x, y)
+        if head_dtype is not None:
+            c, u, a, x = c.to(head_dtype), u.to(head_dtype), a.to(head_dtype), x.to(head_dtype)
+        val, der = self.integral(u, a, x)
+        return c + val, der
+
+    def nll(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Paper ``eq:KRF``: ``mean[ |S|^2 / 2 - sum_k log dS_k/dx_k ]`` on a mini-batch."""
+        z, der = self(x, y)
+        # the discretised map is monotone wherever it is trained, but clamp so that a rare
+        # non-monotone point gives a large finite penalty instead of NaN
+        return (0.5 * (z * z).sum(-1) - torch.log(der.clamp_min(1e-12)).sum(-1)).mean()
+
+    # -- inversion --------------------------------------------------------------------------------
+    @torch.no_grad()
+    def invert(self, z: torch.Tensor, y: torch.Tensor, x_init: torch.Tensor | None = None, *,
+               max_iter: int = 100, tol: float = 1e-6, bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+               tail_slope: float = 1.0, tail_z: float = 0.0) -> tuple[torch.Tensor, dict]:
+        """Solve ``S(xa, y) = z`` for ``xa`` (float64, (N, n)) one coordinate at a time.
+
+        ``z``: (N, n) float64 targets; ``y``: (1, m) or (N, m); ``x_init``: (N, n) starts of the
+        bracket walks (default 0). The two-precision solve and the tail continuation with
+        ``bounds = (lo, hi)`` (each (n,), the training range of each ``x_k``), ``tail_slope`` and
+        ``tail_z`` are described in the module docstring. Raises :class:`InversionError` if the
+        largest float64 residual (before the tail replacement) exceeds ``tol``.
+
+        Diagnostics, one entry per coordinate: ``inversion_iters`` (coarse, polish) passes,
+        ``bracket_steps`` (coarse, polish) expansion passes, ``tail_particles`` (roots replaced
+        by the continuation), ``tail_capped`` (those of them whose ``|z_k| > tail_z``);
+        ``inversion_residual`` (largest float64 residual).
+        """
+        N = z.shape[0]
+        dt = torch.float64
+        xa = torch.zeros(N, self.n, dtype=torch.float32, device=z.device)
+        xa64 = torch.zeros(N, self.n, dtype=dt, device=z.device)
+        iters, walks, tails, capped, worst = [], [], [], [], 0.0
+        for k in range(self.n):
+            c, u, a = self.context(xa, y, k)
+            zk = z[:, k] - c.to(dt)
+            x0 = torch.zeros_like(zk) if x_init is None else x_init[:, k].to(dt)
+            xi, info = self._invert_1d(u, a, zk, x0, max_iter, tol, k)
+            out = cap = None
+            if bounds is not None:
+                zt = zk if tail_z <= 0 else z[:, k].clamp(-tail_z, tail_z) - c.to(dt)
+                xi, out, cap = self._tails(u, a, zk, zt, xi, float(bounds[0][k]), float(bounds[1][k]), tail_slope)
+            (it1, it2), (w1, w2), resid = info
+            worst = max(worst, resid)
+            iters.append((it1, it2))
+            walks.append((w1, w2))
+            tails.append(0 if out is None else int(out.sum()))
+            capped.append(0 if cap is None else int(cap.sum()))
+            xa64[:, k] = xi
+            xa[:, k] = xi.to(torch.float32)
+        return xa64, {"inversion_iters": iters, "bracket_steps": walks, "tail_particles": tails,
+                      "tail_capped": capped, "inversion_residual": worst}
+
+    def _tails(self, u, a, zk, zt, xi, lo: float, hi: float, tail_slope: float):
+        """Replace roots ``xi`` outside ``[lo, hi]`` by those of the linear continuation (float64 head).
+
+        The continuation beyond a bound has value ``S_k(bound)`` and slope
+        ``max(dS_k/dx_k(bound), tail_slope)``; ``zk`` (the target) and ``zt`` (the target the
+        continuation is solved for: ``zk``, or ``zk`` with ``z_k`` limited to ``+-tail_z``) are
+        already shifted by ``c_k``. The new root lies between the bound and the learned root (a
+        learned map steeper than the continuation keeps its root; one that puts the root outside
+        while the continuation's is inside, i.e. is not monotone there, gives the bound). Returns
+        ``(xi, out, capped)``: ``out`` marks the particles that were outside, ``capped`` those of
+        them whose continuation target was limited.
+        """
+        below, above = xi < lo, xi > hi
+        out = below | above
+        capped = out & (zt != zk)
+        if not bool(out.any()):
+            return xi, out, capped
+        dt = torch.float64
+        end = torch.where(below[out], torch.tensor(lo, dtype=dt, device=xi.device),
+                          torch.tensor(hi, dtype=dt, device=xi.device))
+        val, der = self.integral(u[out].to(dt), a[out].to(dt), end)
+        step = (zt[out] - val) / der.clamp_min(tail_slope)
+        # on the crossed side, and never further out than the learned map's own root
+        learned = xi[out] - end
+        sign = torch.sign(learned)
+        step = sign * torch.minimum((sign * step).clamp_min(0.0), learned.abs())
+        return xi.masked_scatter(out, end + step), out, capped
+
+    def _head_fun(self, u, a, zk):
+        """``fun(idx, xi, derivative)`` of :func:`solve_increasing` for ``integral(u, a, xi) - zk``."""
+        def fun(idx, xi, derivative):
+            val, der = self.integral(u[idx], a[idx], xi, derivative=derivative)
+            return val - zk[idx], der
+        return fun
+
+    def _invert_1d(self, u, a, zk, x0, max_iter: int, tol: float, k: int):
+        """Coarse float32 solve then float64 polish of ``integral(u, a, xi) = zk`` (coordinate ``k``)."""
+        dt = torch.float64
+        N = zk.shape[0]
+        if N == 0:
+            return zk.clone(), ((0, 0), (0, 0), 0.0)
+        what = f"KRF inversion of coordinate {k + 1}"
+        z32 = zk.float()
+        coarse = solve_increasing(self._head_fun(u.float(), a.float(), z32), x0.float(), step=0.5,
+                                  tol=1e-5 * (1 + z32.abs()), max_iter=max_iter, what=what)
+        it1, w1 = coarse.iterations, coarse.bracket_steps
+        u64, a64 = u.to(dt), a.to(dt)
+        goal = torch.clamp((1.0 + zk.abs()) * 1e-9, max=0.01 * tol)
+        xi, slope, it2, w2 = coarse.x.to(dt), coarse.derivative.to(dt), 0, 0
+        fx = self.integral(u64, a64, xi, derivative=False)[0] - zk
+        act = torch.nonzero(fx.abs() > goal).squeeze(-1)
+        while it2 < 3 and act.numel():  # chord steps with the float32 slope
+            it2 += 1
+            xs = xi[act] - torch.where(slope[act] > 0, fx[act] / slope[act], torch.zeros_like(fx[act]))
+            xi[act] = xs
+            fx[act] = self.integral(u64[act], a64[act], xs, derivative=False)[0] - zk[act]
+            act = act[fx[act].abs() > goal[act]]
+        if act.numel():  # rare: full float64 safeguarded solve for the particles left over
+            fine = solve_increasing(self._head_fun(u64[act], a64[act], zk[act]), xi[act],
+                                    step=1e-5 * (1 + xi[act].abs()), tol=goal[act], max_iter=max_iter, what=what)
+            xi[act] = fine.x
+            it2 += fine.iterations
+            w2 = fine.bracket_steps
+            fx[act] = fine.residual
+        resid = float(fx.abs().max())
+        if not resid < tol:
+            raise InversionError(f"{what}: residual {resid:.3g} >= {tol:g} after {it1}+{it2} "
+                                 f"Newton/bisection iterations (standardised units)")
+        return xi, ((it1, it2), (w1, w2), resid)

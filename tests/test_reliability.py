@@ -1,0 +1,303 @@
+"""No silent wrong results, nothing lost, every bad input one clear line, early (the reliability
+issue). Each test names the failure it guards against."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import genfilter as gf
+from genfilter.cli import main
+from genfilter.errors import DivergenceError, ModelOutputError
+from genfilter.experiment.driver import run_specs
+from genfilter.experiment.run import simulate_observations
+from genfilter.experiment.spec import RunSpec, execute
+from genfilter.experiment.store import ResultStore
+from genfilter.params import Params
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path / "cache"))
+
+
+@pytest.fixture
+def registered():
+    """Register test filters for the duration of one test only."""
+    added = []
+
+    def add(name, cls):
+        gf.filters.register(name, cls)
+        added.append(name)
+
+    yield add
+    for name in added:
+        gf.filters._REGISTRY.pop(name, None)
+
+
+def _user_model(transition=None, observe=None, loglik=True, noise=0.1):
+    def trans(x, rng):
+        return 0.9 * x + noise * rng.standard_normal(x.shape)
+
+    def obs(x, rng):
+        return x[:, :1] + 0.3 * rng.standard_normal((len(x), 1))
+
+    kw = dict(dim_x=2, dim_y=1, sample_initial=lambda n, rng: rng.standard_normal((n, 2)),
+              transition=transition or trans, observe=observe or obs, n_steps=4, name="mine",
+              transition_truth=lambda x, rng: 0.9 * x)
+    if loglik:
+        kw["log_likelihood"] = lambda y, x: -0.5 * ((y[0] - x[:, 0]) / 0.3) ** 2
+    return gf.models.from_functions(**kw)
+
+
+# -- 1. every model output checked, named --------------------------------------------------------------
+@pytest.mark.parametrize("bad,where", [
+    (dict(transition=lambda x, rng: x[:, :1]), "transition at step 1"),
+    (dict(observe=lambda x, rng: np.zeros((len(x), 3))), "observe at step 1"),
+    (dict(transition=lambda x, rng: x * np.nan), "transition"),
+    (dict(transition=lambda x, rng: x + 0j), "complex"),
+])
+def test_a_wrong_model_output_fails_naming_the_function_and_step(bad, where):
+    model = _user_model(**bad)
+    with pytest.raises(ModelOutputError, match=where):
+        gf.run(model, gf.filters.make("enkf"), n_particles=50, n_steps=3, reference=False)
+
+
+def test_a_wrong_log_likelihood_shape_is_named():
+    model = _user_model()
+    model._ll = lambda y, x: np.zeros((len(x), 2))
+    with pytest.raises(ModelOutputError, match="log_likelihood"):
+        gf.run(model, gf.filters.make("sir"), n_particles=50, n_steps=2, reference=False)
+
+
+def test_nan_dynamics_in_the_reference_name_the_transition_not_the_likelihood():
+    calls = {"n": 0}
+
+    def trans(x, rng):  # fine for the truth's one-row calls, NaN for the reference's clouds
+        calls["n"] += 1
+        return x * (np.nan if len(x) > 100 else 0.9)
+
+    model = _user_model(transition=trans)
+    model._trans_truth = None
+    with pytest.raises(ModelOutputError, match="transition.*SIR reference"):
+        gf.reference.compute(model, np.zeros((3, 1)), size=1000, cache=False)
+
+
+# -- 2. the reference cache never reuses another model's reference --------------------------------------
+def test_reference_cache_follows_the_model_dynamics_not_only_its_name():
+    obs = np.array([[0.5], [0.1], [-0.3]])
+    a = gf.reference.compute(_user_model(noise=0.1), obs, size=5000, seed=0)
+    b = gf.reference.compute(_user_model(noise=2.0), obs, size=5000, seed=0)  # same name, dims, observations
+    assert b.covs[-1][1, 1] > 5 * a.covs[-1][1, 1]   # a stale cache hit would return a's reference
+    c = gf.reference.compute(_user_model(noise=0.1), obs, size=5000, seed=0)
+    np.testing.assert_array_equal(a.quantiles, c.quantiles)  # and the same model still hits its cache
+
+
+# -- 3. the record hash covers the reference size ---------------------------------------------------------
+def test_a_run_with_another_reference_size_is_another_record(tmp_path):
+    base = dict(model="quadratic", filter="enkf", n_particles=100, n_steps=2, model_params={"dim": 2})
+    assert RunSpec(**base).key() != RunSpec(**base, reference_size=2000).key()
+    assert RunSpec(**base).key() == RunSpec(**base, device="cpu", tag="other").key()  # not hashed
+    store = ResultStore(tmp_path)
+    run_specs([RunSpec(**base, reference_size=2000), RunSpec(**base, reference_size=3000)], store)
+    assert len(list(store.records())) == 2
+    assert RunSpec(**base, filter_params={"inflation": 1.1}).key() != RunSpec(**base).key()
+
+
+# -- 4. a diverged filter is a failed run ------------------------------------------------------------------
+class _Blowup(gf.filters.Filter):
+    """Finite but meaningless: the whole ensemble sent 10^6 forecast spreads away at step 3."""
+
+    name = "blowup"
+    Params = Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        return x * 1e6 if self.step == 3 else x
+
+
+def test_a_finite_blow_up_is_a_divergence_error_and_a_failed_record(registered, tmp_path):
+    registered("blowup", _Blowup)
+    spec = RunSpec(model="quadratic", filter="blowup", n_particles=100, n_steps=5, model_params={"dim": 2},
+                   reference_size=2000)
+    rec = run_specs([spec], ResultStore(tmp_path))[0]
+    assert rec["status"] == "failed" and rec["error_type"] == "DivergenceError"
+    assert "analysis step 3" in rec["reason"] and rec["failed_step"] == 3
+    stored = json.loads((tmp_path / "runs" / f"{spec.key()}.json").read_text())
+    assert stored["status"] == "failed" and "traceback" in stored
+
+
+def test_divergence_bound_does_not_fire_on_sound_filters():
+    """EnKF and SIR over a whole quadratic and Lorenz-63 cycle never trip the default bound."""
+    for model, n in ((gf.models.make("quadratic", dim=4), 1000), (gf.models.make("lorenz63"), 100)):
+        for name in ("enkf", "sir"):
+            gf.run(model, gf.filters.make(name), n_particles=n, reference=False)
+    with pytest.raises(DivergenceError, match="forecast range"):
+        gf.filters.base.divergence_check(np.zeros((10, 1)) + np.arange(10)[:, None], np.full((10, 1), 1e3), 10.0, "x")
+
+
+# -- 5, 10, 11. bad input: one line, exit 2, before the reference ----------------------------------------
+@pytest.mark.parametrize("argv,match", [
+    (["run", "--filter", "enkf", "--steps", "0"], "--steps"),
+    (["run", "--filter", "enkf", "--steps", "-3"], "--steps"),
+    (["run", "--filter", "enkf", "--reference-size", "0"], "--reference-size"),
+    (["run", "--filter", "enkf", "--threads", "0"], "--threads"),
+    (["run", "--filter", "enkf", "--threads", "-1"], "--threads"),
+    (["run", "--filter", "enkf", "--seed", "-1"], "--seed"),
+    (["compare", "--filters", ","], "no filter"),
+    (["run", "--filter", "fmf", "--set", "widht=3"], "valid keys: "),
+    (["run", "--filter", "fmf", "--set", "width=1"], "width"),
+    (["run", "--filter", "sir", "--model", "lorenz63", "--dim", "5"], "fixed dimension"),
+    (["run", "--filter", "enkf", "--dim", "1000000000"], "GiB of memory"),
+    (["run", "--filter", "enkf", "--model", "nope"], "unknown model"),
+])
+def test_bad_cli_input_is_one_line_and_exit_2_before_any_reference(argv, match, capsys, monkeypatch):
+    monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("genfilter: error:") and match in err[0], err
+
+
+def test_bad_out_and_device_fail_before_the_reference(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["run", "--filter", "enkf", "--out", str(afile)]) == 2
+    assert "is a file" in capsys.readouterr().err
+    import torch
+    if not torch.cuda.is_available():
+        assert main(["run", "--filter", "fmf", "--device", "cuda", "--out", str(tmp_path / "o")]) == 2
+        assert "no CUDA" in capsys.readouterr().err
+    if os.geteuid() != 0:  # root may write anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir(mode=0o500)
+        assert main(["run", "--filter", "enkf", "--out", str(ro / "x")]) == 2
+        assert "not writable" in capsys.readouterr().err
+
+
+def test_python_api_rejects_bad_values_in_one_clear_message():
+    model = gf.models.make("quadratic", dim=2)
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        gf.run(model, gf.filters.make("enkf"), n_particles=10, seed=1.5)
+    with pytest.raises(ValueError, match="n_steps"):
+        gf.models.make("quadratic", dim=2, n_steps=-1)
+    with pytest.raises(ValueError, match="state_std"):
+        gf.models.make("quadratic", dim=2, state_std=float("nan"))
+    with pytest.raises(ValueError, match="sigma"):
+        gf.models.make("lorenz63", sigma=float("nan"))
+    with pytest.raises(ValueError, match="has no online budget"):
+        gf.filters.make("enkf", budget=4)
+    with pytest.raises(ValueError, match="budget"):
+        gf.filters.make("fmf", budget=True)
+
+
+def test_enkf_with_a_constant_observation_is_not_a_linalg_error():
+    """A component of y that does not vary over the ensemble (C_yy singular) gets no weight."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((200, 2))
+    y = np.column_stack([x[:, 0] + 0.1 * rng.standard_normal(200), np.ones(200)])
+    xa = gf.filters.make("enkf", ridge=0.0).assimilate(x, y, [1.0, 5.0])
+    assert np.all(np.isfinite(xa)) and abs(xa[:, 0].mean() - 1.0) < 0.2
+
+
+# -- 6, 7. every record written as its run ends; failed runs too; no phantom paths ----------------------
+class _Interrupt(gf.filters.Filter):
+    name = "interrupt"
+    Params = Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        raise KeyboardInterrupt
+
+
+class _Boom(gf.filters.Filter):
+    name = "boom"
+    Params = Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        raise gf.filters.NonFiniteError("boom: NaN at analysis step 1")
+
+
+def test_an_interrupt_keeps_the_records_of_finished_runs(registered, tmp_path):
+    registered("interrupt", _Interrupt)
+    store = ResultStore(tmp_path)
+    base = dict(model="quadratic", n_particles=100, n_steps=2, model_params={"dim": 2}, reference_size=2000)
+    specs = [RunSpec(filter="enkf", **base), RunSpec(filter="sir", **base), RunSpec(filter="interrupt", **base)]
+    with pytest.raises(KeyboardInterrupt):
+        run_specs(specs, store)
+    assert {r["filter"] for r in store.records()} == {"enkf", "sir"}
+
+
+def test_a_failed_run_is_a_record_exit_1_and_no_phantom_paths(registered, tmp_path, capsys):
+    registered("boom", _Boom)
+    out = tmp_path / "o"
+    assert main(["run", "--filter", "boom", "-N", "50", "--steps", "2", "--dim", "2", "--out", str(out),
+                 "--reference-size", "2000"]) == 1
+    err = capsys.readouterr().err
+    recs = list(ResultStore(out).records(status="failed"))
+    assert len(recs) == 1 and "NonFiniteError" in recs[0]["reason"]
+    assert "density.png" not in err and "error.png" not in err and "boom failed" in err
+
+
+# -- 8, 9. damaged files are reported and redone ---------------------------------------------------------
+def test_a_truncated_reference_cache_entry_is_recomputed(tmp_path):
+    model = gf.models.make("quadratic", dim=2)
+    _, obs = simulate_observations(model, 3, 0)
+    ref = gf.reference.compute(model, obs, size=2000)
+    (entry,) = list((tmp_path / "cache" / "references").glob("*.npz"))
+    entry.write_bytes(entry.read_bytes()[:100])
+    again = gf.reference.compute(model, obs, size=2000)
+    np.testing.assert_array_equal(ref.quantiles, again.quantiles)
+    assert gf.reference.Reference.load(entry).n_steps == 3   # overwritten with a readable entry
+
+
+def test_plot_and_resume_report_damaged_records_by_name(tmp_path, capsys):
+    spec = RunSpec(model="quadratic", filter="enkf", n_particles=100, n_steps=2, model_params={"dim": 2},
+                   reference_size=2000)
+    store = ResultStore(tmp_path)
+    run_specs([spec], store)
+    (tmp_path / "runs" / "truncated.json").write_text('{"status": "ok", "filt')
+    (tmp_path / "runs" / "foreign.json").write_text('{"hello": 1}')
+    assert main(["plot", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "truncated.json" in err and "foreign.json" in err and (tmp_path / "errors-from-records.png").exists()
+    good = tmp_path / "runs" / f"{spec.key()}.json"
+    good.write_text(good.read_text()[:50])     # a record cut short is redone, exactly once
+    rec = run_specs([spec], store)[0]
+    assert not rec.get("skipped") and store.has(spec.key())
+
+
+# -- fault injection: SIGINT and SIGKILL mid-sweep ---------------------------------------------------------
+def _bench_cmd(out: Path):
+    return [sys.executable, "-m", "genfilter.cli", "bench", "--filters", "sir", "--sizes", "300", "--dim", "2",
+            "--steps", "8", "--seeds", "5", "--threads", "1", "--out", str(out), "--json", str(out / "b.json")]
+
+
+def _records(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_completes(tmp_path, sig):
+    out = tmp_path / "sweep"
+    env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.Popen(_bench_cmd(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "runs").glob("*.json"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    before = _records(out)                              # every file parses: atomic writes
+    assert 3 <= len(before) < 10, len(before)
+    assert not list((out / "runs").glob(".*.tmp")) or sig == signal.SIGKILL
+    subprocess.run(_bench_cmd(out), env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    after = _records(out)
+    assert len(after) == 10 and len({r["hash"] for r in after}) == 10
+    assert all(r["status"] == "ok" for r in after)
+    kept = {r["hash"]: r["wall_seconds"] for r in before}
+    assert all(r["wall_seconds"] == kept[r["hash"]] for r in after if r["hash"] in kept)  # not redone
