@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up genfilter in ./.venv (idempotent): a virtual environment, PyTorch's CPU build where no torch
 # is installed yet, then the package itself. `bash setup.sh --dev` adds the test tools,
-# `bash setup.sh --dask` the Dask executor. Override the interpreter with PYTHON=..., the torch
+# `bash setup.sh --dask` the Dask executor, `--netcdf` xarray for NetCDF files (--dev includes both). Override the interpreter with PYTHON=..., the torch
 # requirement with TORCH_SPEC=... (default: the CPU wheel torch==2.13.0; any torch>=2.2 works).
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -12,7 +12,8 @@ for arg in "$@"; do
   case "$arg" in
     --dev) extras="${extras:+$extras,}dev" ;;
     --dask) extras="${extras:+$extras,}dask" ;;
-    *) echo "setup.sh: unknown option $arg (use --dev, --dask)" >&2; exit 2 ;;
+    --netcdf) extras="${extras:+$extras,}netcdf" ;;
+    *) echo "setup.sh: unknown option $arg (use --dev, --dask, --netcdf)" >&2; exit 2 ;;
   esac
 done
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv

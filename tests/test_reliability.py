@@ -18,7 +18,7 @@ from genfilter.cli import main
 from genfilter.errors import DivergenceError, ModelOutputError
 from genfilter.experiment.driver import run_specs
 from genfilter.experiment.run import simulate_observations
-from genfilter.experiment.spec import RunSpec, execute
+from genfilter.experiment.spec import RunSpec
 from genfilter.experiment.store import ResultStore
 from genfilter.params import Params
 
@@ -131,6 +131,26 @@ def test_a_finite_blow_up_is_a_divergence_error_and_a_failed_record(registered, 
     assert "analysis step 3" in rec["reason"] and rec["failed_step"] == 3
     stored = json.loads((tmp_path / "runs" / f"{spec.key()}.json").read_text())
     assert stored["status"] == "failed" and "traceback" in stored
+
+
+class _Drift(gf.filters.Filter):
+    """Each analysis inside its forecast's range, but the ensemble drifts away step by step (seen:
+    fmf with lr = 1, grad_clip = 0, constant schedule: aa-SW2 15 against a floor of 0.12, stored "ok")."""
+
+    name = "drift"
+    Params = Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        return x + 5.0 * x.std(0)
+
+
+def test_a_gradual_drift_is_caught_against_the_reference_spread(registered):
+    registered("drift", _Drift)
+    model = gf.models.make("quadratic", dim=2)
+    with pytest.raises(DivergenceError, match="reference posterior's spread"):
+        gf.run(model, gf.filters.make("drift"), n_particles=200, n_steps=20, reference_size=2000)
+    res = gf.run(model, _Drift(), n_particles=200, n_steps=3, reference=False)   # unscored: no reference bound
+    assert res.particles.shape == (4, 200, 2)
 
 
 def test_divergence_bound_does_not_fire_on_sound_filters():

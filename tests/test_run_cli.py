@@ -11,7 +11,7 @@ from genfilter.experiment.run import simulate_observations
 from genfilter.experiment.spec import RunSpec, execute
 from genfilter.experiment.store import ResultStore, config_hash
 from genfilter.metrics import aa_sw2, rmse
-from genfilter.params import Params
+from genfilter.filters.base import FilterParams
 
 
 @pytest.fixture(autouse=True)
@@ -199,7 +199,7 @@ class _Shift(gf.filters.Filter):
     """A deliberately wrong 'analysis' (x + 5) that records every forecast it is given."""
 
     name = "shift"
-    Params = Params
+    Params = FilterParams   # divergence=0 below: this filter is wrong on purpose
 
     def _reset(self):
         self.seen = []
@@ -215,7 +215,7 @@ def test_reference_prior_restarts_every_forecast_from_the_reference():
     model = gf.models.make("linear-gaussian", dim=2, obs_dim=1)
     ref = gf.reference.compute(model, simulate_observations(model, 4, 0)[1], seed=0)
     for prior, expect_shift in (("filter", True), ("reference", False)):
-        flt = _Shift()
+        flt = _Shift(divergence=0)
         gf.run(model, flt, n_particles=2000, n_steps=4, seed=0, reference=ref, prior=prior)
         for t in range(1, 4):
             want = model.A @ ref.means[t - 1]

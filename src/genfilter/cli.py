@@ -297,7 +297,7 @@ def cmd_reproduce(args) -> int:
     with progress_bar() as prog:
         path = reproduce(args.profile, out, workers=args.workers, threads=args.threads, executor=args.executor,
                          scheduler=args.scheduler, seeds=args.seeds, filters=filters, device=args.device,
-                         progress=DriverProgress(prog))
+                         progress=DriverProgress(prog), report_only=args.report_only)
     warn(f"wrote {path} (figures in {out / 'figures'}, tables in {out / 'tables'})")
     return 0
 
@@ -458,6 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="every figure and table of the paper's §IV (resumable)")
     p.add_argument("--profile", default=None, help="quick (default; a 2-core laptop) or paper")
     p.add_argument("--dry-run", action="store_true", help="print run counts and cost estimates only")
+    p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
     p.add_argument("--seeds", type=_at_least(1, "seeds"), default=None, help="override every sweep's seed count")
     p.add_argument("--filters", default=None, help="comma-separated subset of filters")
     p.add_argument("--device", default="cpu")

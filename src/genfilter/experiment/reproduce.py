@@ -112,20 +112,33 @@ def _x_value(sw: Sweep, rec: dict):
 def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, workers: int = 2,
               threads: int | None = None, executor: str = "local", scheduler: str | None = None,
               seeds: int | None = None, filters: list[str] | None = None, device: str = "cpu",
-              progress: Callable | None = None) -> Path:
-    """Run (or resume) every sweep of ``profile``, then write figures, tables and RESULTS.md to ``out``."""
+              progress: Callable | None = None, report_only: bool = False) -> Path:
+    """Run (or resume) every sweep of ``profile``, then write figures, tables and RESULTS.md to ``out``.
+
+    ``report_only=True`` runs nothing: the report covers the runs stored so far (and says how many
+    of the plan's runs are missing)."""
     t0 = time.perf_counter()
     out = Path(out or f"results/reproduce-{profile}")
     sweeps, specs = plan(profile, seeds=seeds, filters=filters, device=device)
     store = ResultStore(out)
-    records = run_specs(specs, store, workers=workers, threads=threads, executor=executor, scheduler=scheduler,
-                        progress=progress)
+    if report_only:
+        planned = len(specs)
+        pairs = [(s, store.get(s.key())) for s in specs]
+        pairs = [(s, r) for s, r in pairs if r is not None]
+        specs, records = [s for s, _ in pairs], [r for _, r in pairs]
+        missing = planned - len(records)
+    else:
+        records = run_specs(specs, store, workers=workers, threads=threads, executor=executor,
+                            scheduler=scheduler, progress=progress)
+        missing = 0
     wall = time.perf_counter() - t0
-    return write_results(out, profile, sweeps, specs, records, store, wall=wall, workers=workers)
+    if report_only:   # the runs' own time, summed, is the honest figure for a report of stored runs
+        wall = sum(r.get("wall_seconds", 0.0) for r in records) / max(workers, 1)
+    return write_results(out, profile, sweeps, specs, records, store, wall=wall, workers=workers, missing=missing)
 
 
 def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, store: ResultStore, *,
-                  wall: float, workers: int) -> Path:
+                  wall: float, workers: int, missing: int = 0) -> Path:
     """Tables, figures and RESULTS.md from the records of :func:`reproduce`."""
     from .. import plots
 
@@ -155,7 +168,7 @@ def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, 
     claims = check_claims(aggregates)
     path = out / "RESULTS.md"
     path.write_text(_results_md(profile, sweeps, sections, density_figs, switching_md, switching_figs, claims,
-                                records, wall, workers, out))
+                                records, wall, workers, out, missing))
     return path
 
 
@@ -322,7 +335,7 @@ def check_claims(aggregates: dict[str, list[dict]]) -> list[tuple[str, str, str]
 
 
 def _results_md(profile, sweeps, sections, density_figs, switching_md, switching_figs, claims, records, wall,
-                workers, out: Path) -> str:
+                workers, out: Path, missing: int = 0) -> str:
     import torch
 
     from .._version import __version__
@@ -337,6 +350,9 @@ def _results_md(profile, sweeps, sections, density_figs, switching_md, switching
              f"Python {sys.version.split()[0]}). Every figure is the mean ± standard error over independent seeds, "
              "each seed with its own truth, reference and spin-up; the sampling floor is dashed. A rerun of the "
              "same command resumes: stored runs are skipped.", ""]
+    if missing:
+        lines += [f"**Partial report:** {missing} of the profile's {missing + len(records)} runs are not stored yet "
+                  f"(made with `--report-only`); run `genfilter reproduce --profile {profile}` to complete them.", ""]
     if profile != "paper":
         lines += ["This is a reduced profile (smaller N, fewer steps and seeds, shorter spin-ups; see "
                   "`src/genfilter/experiment/sweeps/`): it checks the machinery and the direction of the paper's "

@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .._validate import check_array, check_int
+from ..errors import DivergenceError
 from ..filters.base import Filter
 from ..metrics import aa_sw2, rmse, spread
 from ..models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
@@ -320,19 +321,26 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     err, flo, sp, perr, pflo = (np.full(n_steps, np.nan) for _ in range(5))
     paper_rng = np.random.default_rng([seed, 98])
 
+    bound = getattr(flt.params, "divergence", 10.0)
+
     def score(t, xa):
         sp[t] = spread(xa)
         if scored:
             err[t] = aa_sw2(xa, reference.quantiles[t])
+            scale = float(np.mean(np.sqrt(np.maximum(np.diagonal(reference.covs[t]), 0.0))))
+            if bound > 0 and err[t] > bound * scale > 0:
+                raise DivergenceError(
+                    f"{flt.where()}, analysis step {t + 1}: aa-SW2 {err[t]:.4g} is {err[t] / scale:.3g}x the reference "
+                    f"posterior's spread ({scale:.3g}): the filter diverged (bound: divergence = {bound:g})")
             flo[t] = aa_sw2(reference.draw(t, n_particles, rngs["floor"]), reference.quantiles[t])
             ref_draws = reference.draw(t, PAPER_REFERENCE_DRAWS, paper_rng)
             perr[t] = aa_sw2(xa, ref_draws)
             pflo[t] = aa_sw2(reference.draw(t, n_particles, paper_rng), ref_draws)
 
-    restart = None
-    if prior == "reference":
-        def restart(t):
-            return reference.joint_draw(t - 1, n_particles, rngs["spare"])
+    def from_reference(t):
+        return reference.joint_draw(t - 1, n_particles, rngs["spare"])
+
+    restart = from_reference if prior == "reference" else None
 
     flt.reset()
     x = _initial(model, n_particles, rngs["ensemble"], None)

@@ -30,8 +30,9 @@ class FilterParams(Params):
     """Settings every filter has: the divergence bound of :func:`divergence_check`."""
 
     divergence: float = param(DEFAULT_DIVERGENCE, lo=0.0, hi=1e9,
-                              doc="an analysis particle beyond the forecast range by more than this many "
-                                  "forecast standard deviations (per coordinate) is a DivergenceError (0 = off)")
+                              doc="DivergenceError when an analysis particle lies beyond the forecast range by "
+                                  "more than this many forecast std (per coordinate), or, in a scored run, the "
+                                  "aa-SW2 exceeds this many reference posterior std (0 = off)")
 
 
 def divergence_check(x_forecast: np.ndarray, x_analysis: np.ndarray, factor: float, where: str) -> None:
