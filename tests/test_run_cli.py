@@ -225,3 +225,18 @@ def test_reference_prior_restarts_every_forecast_from_the_reference():
         gf.run(model, _Shift(), n_particles=100, n_steps=2, reference=ref, prior="oracle")
     with pytest.raises(ValueError, match="joint sample"):
         gf.run(model, _Shift(), n_particles=10**5, n_steps=2, reference=ref, prior="reference")
+
+
+def test_enkf_with_missing_steps_matches_kalman_with_those_updates_skipped():
+    """Linear-Gaussian with two missing steps: a large EnKF ensemble tracks the exact Kalman filter
+    that skips the same updates (catches a gap that still assimilates, or that skips the forecast)."""
+    model = gf.models.make("linear-gaussian", dim=2, obs_dim=1)
+    _, obs = simulate_observations(model, 8, 4)
+    obs[[2, 5]] = np.nan
+    means, covs = model.kalman(obs)
+    full, _ = model.kalman(np.where(np.isnan(obs), 0.0, obs))
+    out = gf.assimilate(model, gf.filters.make("enkf"), obs, n_particles=20_000, seed=4, keep="last")
+    sd = np.sqrt(np.diag(covs[-1]))
+    assert np.abs(out.mean[-1] - means[-1]).max() < 0.05 * sd.max() + 0.02
+    np.testing.assert_allclose(np.cov(out.last.T), covs[-1], rtol=0.06, atol=0.01)
+    assert np.abs(means[2] - full[2]).max() > 0.05   # the gap matters: assimilating a 0 would differ

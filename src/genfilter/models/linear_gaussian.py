@@ -53,13 +53,18 @@ class LinearGaussian(AdditiveGaussianObservation):
 
     # -- exact Kalman filter ------------------------------------------------------------------
     def kalman(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Exact posterior means (T, n) and covariances (T, n, n) after each observation."""
+        """Exact posterior means (T, n) and covariances (T, n, n) after each observation; a row of NaN
+        is a step without data (prediction only), as in :func:`genfilter.assimilate`."""
         n = self.dim_x
         mean, cov = self.initial_mean.copy(), self.initial_std**2 * np.eye(n)
         Q, R = self.state_std**2 * np.eye(n), self.obs_std**2 * np.eye(self.dim_y)
         means, covs = [], []
         for y in np.asarray(observations, dtype=float):
             mean, cov = self.A @ mean, self.A @ cov @ self.A.T + Q
+            if np.isnan(y).all():
+                means.append(mean.copy())
+                covs.append(cov.copy())
+                continue
             S = self.H @ cov @ self.H.T + R
             K = np.linalg.solve(S, self.H @ cov).T
             mean = mean + K @ (y - self.H @ mean)
