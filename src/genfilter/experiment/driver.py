@@ -101,8 +101,8 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
         rec = store.get(plan.key) if store is not None and store.has(plan.key) else None
         if rec is not None and plan.spec.save_particles and not store.particles_path(plan.key).exists():
             rec = None   # stored, but its ensembles are wanted for a figure: run it again
-        if rec is not None:
-            records[i] = {**rec, "skipped": True}
+        if rec is not None:   # one run may serve several sweeps (same hash): label it by this spec
+            records[i] = {**rec, "skipped": True, "tag": plan.spec.tag}
         else:
             todo.append(i)
     total, t0 = len(plans), time.perf_counter()

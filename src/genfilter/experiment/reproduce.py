@@ -124,7 +124,7 @@ def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, w
     if report_only:
         planned = len(specs)
         pairs = [(s, store.get(s.key())) for s in specs]
-        pairs = [(s, r) for s, r in pairs if r is not None]
+        pairs = [(s, {**r, "tag": s.tag}) for s, r in pairs if r is not None]
         specs, records = [s for s, _ in pairs], [r for _, r in pairs]
         missing = planned - len(records)
     else:
@@ -345,8 +345,9 @@ def _results_md(profile, sweeps, sections, density_figs, switching_md, switching
     rel = lambda p: os.path.relpath(p, out)  # noqa: E731
     lines = [f"# genfilter reproduction of the paper's §IV — profile `{profile}`", "",
              f"Made by `genfilter reproduce --profile {profile}` (genfilter {__version__}). "
-             f"{len(records)} runs ({ok} ok, {len(failed)} failed); wall time {wall / 60:.1f} min with {workers} "
-             f"worker(s) on {platform.platform()} ({os.cpu_count()} CPUs, PyTorch {torch.__version__}, "
+             f"{len(records)} runs ({ok} ok, {len(failed)} failed); this invocation's wall time {wall / 60:.1f} min "
+             f"with {workers} worker(s) (stored runs are not rerun); the runs' own time, summed, "
+             f"{sum(r.get('wall_seconds', 0.0) for r in records) / 60:.1f} min, on {platform.platform()} ({os.cpu_count()} CPUs, PyTorch {torch.__version__}, "
              f"Python {sys.version.split()[0]}). Every figure is the mean ± standard error over independent seeds, "
              "each seed with its own truth, reference and spin-up; the sampling floor is dashed. A rerun of the "
              "same command resumes: stored runs are skipped.", ""]
