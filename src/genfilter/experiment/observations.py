@@ -26,7 +26,6 @@ from __future__ import annotations
 import csv
 import importlib
 import importlib.util
-import inspect
 import json
 import math
 import os
@@ -38,6 +37,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..models import check_params
 from ..models.base import StateSpaceModel
 
 __all__ = ["ObservationSeries", "parse_param_value", "parse_params", "load_model", "read_observations",
@@ -182,15 +182,7 @@ def load_model(spec: str, params: Mapping[str, Any] | None = None) -> StateSpace
                          "(subclass genfilter.models.StateSpaceModel)")
     if not callable(obj):
         raise ValueError(f"{spec!r} is a {type(obj).__name__}, not a StateSpaceModel class")
-    try:
-        sig = inspect.signature(obj)
-    except (TypeError, ValueError):  # pragma: no cover - builtins
-        sig = None
-    if sig is not None and not any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
-        unknown = sorted(set(params) - set(sig.parameters))
-        if unknown:
-            known = ", ".join(k for k in sig.parameters if k != "self") or "none"
-            raise ValueError(f"model {spec!r} has no parameter(s) {', '.join(unknown)}; its parameters: {known}")
+    check_params(obj, params, spec)
     try:
         model = obj(**params)
     except (TypeError, ValueError) as exc:

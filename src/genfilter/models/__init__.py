@@ -13,7 +13,7 @@ from .lorenz63 import Lorenz63, lorenz63, lorenz63_euler
 from .quadratic import Quadratic
 
 __all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "make", "register",
-           "available", "Quadratic", "Lorenz63", "LinearGaussian"]
+           "available", "check_params", "Quadratic", "Lorenz63", "LinearGaussian"]
 
 _REGISTRY: dict[str, Callable[..., StateSpaceModel]] = {
     "quadratic": Quadratic,
@@ -32,22 +32,29 @@ def available() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def check_params(factory: Callable, params: dict, label: str) -> None:
+    """``ValueError`` listing the known ones if ``params`` has a name ``factory`` does not take
+    (nothing is checked where the factory accepts ``**kwargs`` or has no signature)."""
+    import inspect
+
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # pragma: no cover - builtins
+        return
+    if any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
+        return
+    unknown = sorted(set(params) - set(sig.parameters))
+    if unknown:
+        known = ", ".join(k for k in sig.parameters if k != "self") or "none"
+        raise ValueError(f"model {label!r} has no parameter(s) {', '.join(unknown)}; its parameters: {known}")
+
+
 def make(name: str, **params) -> StateSpaceModel:
     """Build a registered model; an unknown name or parameter raises ``ValueError``."""
     if name not in _REGISTRY:
         raise ValueError(f"unknown model {name!r}; available: {', '.join(available())}")
-    import inspect
-
     factory = _REGISTRY[name]
-    try:
-        sig = inspect.signature(factory)
-    except (TypeError, ValueError):  # pragma: no cover - builtins
-        sig = None
-    if sig is not None and not any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values()):
-        unknown = sorted(set(params) - set(sig.parameters))
-        if unknown:
-            known = ", ".join(k for k in sig.parameters) or "none"
-            raise ValueError(f"model {name!r} has no parameter(s) {', '.join(unknown)}; its parameters: {known}")
+    check_params(factory, params, name)
     if name.startswith("lorenz63") and "dim" in params:
         raise ValueError(f"model {name!r} has the fixed dimension 3; it takes no 'dim'")
     try:
