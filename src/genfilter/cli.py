@@ -200,7 +200,7 @@ def cmd_compare(args) -> int:
 
 def cmd_bench(args) -> int:
     from ._console import table, warn
-    from .experiment.bench import bench_specs, summarise
+    from .experiment.bench import bench_report, bench_specs
 
     names = _filters(args.filters)
     sizes = []
@@ -220,22 +220,9 @@ def cmd_bench(args) -> int:
     specs = bench_specs(names, sizes, dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
                         budget=args.budget, analysis_only=args.analysis_only, filter_params=sets)
     records = _run_driver(specs, out, args, keep=False)
-    import platform
-
-    import torch
-
-    summary = summarise(records, sizes, names)
-    report = {"machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                          "torch": torch.__version__, "cpus": os.cpu_count(), "threads": torch.get_num_threads(),
-                          "device": args.device},
-              "config": {"model": "quadratic", "dim": args.dim, "n_steps": args.steps, "sizes": sizes,
-                         "seeds": args.seeds, "budget": args.budget, "analysis_only": args.analysis_only},
-              "summary": summary,
-              "runs": [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")}
-                       for r in records]}
-    from .experiment.bench import PAPER_CODE
-
-    report["paper_code"] = PAPER_CODE
+    report = bench_report(records, sizes, names, dim=args.dim, n_steps=args.steps, seeds=args.seeds,
+                          device=args.device, budget=args.budget, analysis_only=args.analysis_only)
+    summary = report["summary"]
     path.write_text(json.dumps(report, indent=1, default=str))
     for n in sizes:
         table([r for r in summary if r["N"] == n],

@@ -24,7 +24,7 @@ from .driver import run_specs
 from .spec import RunSpec
 from .store import ResultStore
 
-__all__ = ["bench_specs", "run_bench", "summarise", "PAPER_CODE"]
+__all__ = ["bench_specs", "run_bench", "bench_report", "summarise", "PAPER_CODE"]
 
 # The paper's own code on 2 CPU cores, N = 10^3, budget level 4 (DESIGN §9; notes/reference_impl.md §5)
 PAPER_CODE = {
@@ -96,11 +96,18 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
               analysis_only: bool = False, store: ResultStore | None = None, workers: int = 1,
               filter_params: dict[str, dict] | None = None, progress: Callable | None = None) -> dict[str, Any]:
     """Run the benchmark and return the report written by ``genfilter bench --json``."""
-    import torch
-
     specs = bench_specs(filters, sizes, dim=dim, n_steps=n_steps, seeds=seeds, device=device, budget=budget,
                         analysis_only=analysis_only, filter_params=filter_params)
     records = run_specs(specs, store, workers=workers, threads=threads, progress=progress)
+    return bench_report(records, sizes, filters, dim=dim, n_steps=n_steps, seeds=seeds, device=device,
+                        budget=budget, analysis_only=analysis_only)
+
+
+def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str], *, dim: int, n_steps: int,
+                 seeds: int, device: str, budget: int | None, analysis_only: bool) -> dict[str, Any]:
+    """The JSON report of a benchmark's records: machine, configuration, summary rows and the runs."""
+    import torch
+
     plain = [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")} for r in records]
     return {"machine": {"platform": platform.platform(), "python": sys.version.split()[0], "torch": torch.__version__,
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
