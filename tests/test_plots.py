@@ -254,3 +254,16 @@ def test_error_figures_still_draw(results, tmp_path):
     png, fig = plots.records_error_plot(twice, tmp_path / "sub" / "recs.png", return_figure=True)
     _files_ok(png)
     assert len(fig.axes[0].containers) == 2 and len(_gid(fig.axes[0], "floor")) == 1
+
+
+def test_budget_figure_floor_is_one_flat_line(tmp_path):
+    """With x a measured cost (the budget sweep's online seconds) the floor is one horizontal line at the
+    mean floor, not a zigzag through every filter's x (catches the floor following the points)."""
+    rows = [{"filter": f, "x": x, "error": 0.5, "error_sem": 0.01, "floor": fl, "seeds": 2, "level": lv}
+            for f, pts in (("otf", ((0.01, 0.10, 0), (0.5, 0.12, 4))), ("fmf", ((0.05, 0.11, 0), (2.0, 0.09, 16))))
+            for x, fl, lv in pts]
+    png, fig = plots.sweep_figure(rows, tmp_path / "b.png", x="x", xlabel="s", logx=True, ring_zero=True,
+                                  floor_flat=True, return_figure=True)
+    (floor,) = _gid(fig.axes[0], "floor")
+    ys = np.asarray(floor.get_ydata(), float)
+    np.testing.assert_allclose(ys, 0.105)

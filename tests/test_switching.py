@@ -134,3 +134,20 @@ def test_too_few_steps_and_bad_arrays_are_refused(fn):
 def test_path_crossings_needs_two_particles():
     with pytest.raises(ValueError, match="at least 2 particles"):
         path_crossings(np.ones((4, 1, 1)), (0,))
+
+
+# -- analysis_crossings -----------------------------------------------------------------------------------
+def test_analysis_crossings_is_zero_for_monotone_maps_one_for_reversing_and_half_for_scrambling():
+    """Catches a metric that counts the forecast's own order (it must compare forecast with analysis
+    particle by particle) or that ignores the coordinate chosen."""
+    from genfilter.metrics import analysis_crossings
+
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=(4000, 2))
+    assert analysis_crossings(f, 2 * f + np.tanh(f), (0, 1)) == 0.0          # monotone per coordinate
+    assert analysis_crossings(f, -f, (0,)) == 1.0                             # every neighbour pair reversed
+    mixed = np.column_stack([f[:, 0], -f[:, 1]])
+    assert analysis_crossings(f, mixed, (0,)) == 0.0 and analysis_crossings(f, mixed, (0, 1)) == 0.5
+    assert abs(analysis_crossings(f, f[rng.permutation(4000)], (0,)) - 0.5) < 0.03   # scrambled
+    with pytest.raises(ValueError):
+        analysis_crossings(f, f[:10], (0,))

@@ -75,3 +75,25 @@ def table(rows: list[dict[str, Any]], title: str) -> None:
         t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
                   f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
     Console(stderr=False).print(t)
+
+
+def plain_table(rows: list[dict[str, Any]], title: str) -> None:
+    """Any rows as a table: the union of their keys as columns, floats to 4 significant digits."""
+    from rich.console import Console
+    from rich.table import Table
+
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    t = Table(title=title)
+    for c in cols:
+        t.add_column(str(c), justify="right")
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return "" if v is None else str(v)
+
+    for r in rows:
+        t.add_row(*[fmt(r.get(c)) for c in cols])
+    Console(stderr=False).print(t)

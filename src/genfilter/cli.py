@@ -1,4 +1,4 @@
-"""The ``genfilter`` command (DESIGN §3): run, compare, bench, sweep, reproduce, assimilate, plot.
+"""The ``genfilter`` command (DESIGN §3): run, compare, bench, sweep, reproduce, tune, presets, assimilate, plot.
 
 The CLI only parses, validates and prints: every run goes through the one driver
 (:mod:`genfilter.experiment.driver`), which writes each record the moment its run ends. Every
@@ -83,6 +83,19 @@ def _parse_sets(items: Sequence[str], filters: Sequence[str]) -> dict[str, dict[
     return out
 
 
+def _preset_of(preset: str | None, names: Sequence[str]) -> dict[str, str | None]:
+    """Which of ``names`` take ``--preset`` (those with an entry in it); an error if none does."""
+    if preset is None:
+        return {n: None for n in names}
+    from .presets import read_preset
+
+    entries = read_preset(preset).get("filters", {})
+    if not any(n in entries for n in names):
+        raise UsageError(f"--preset {preset!r} has no entry for {', '.join(names)} (it has: "
+                         f"{', '.join(sorted(entries)) or 'none'})")
+    return {n: preset if n in entries else None for n in names}
+
+
 def _filters(arg: str) -> list[str]:
     from . import filters as gff
 
@@ -116,9 +129,21 @@ def _specs(args, names: list[str], tag: str) -> list:
     from .experiment.spec import RunSpec
 
     sets = _parse_sets(args.set, names)
+    presets = _preset_of(args.preset, names)
     return [RunSpec(model=args.model, filter=name, n_particles=args.N, n_steps=args.steps, seed=args.seed,
                     model_params=_model_params(args), filter_params=sets[name], budget=args.budget,
+                    preset=presets[name],
                     device=args.device, reference_size=args.reference_size, tag=tag) for name in names]
+
+
+def _with_preset(specs: list, preset: str | None) -> list:
+    """``specs`` with ``--preset`` applied to the filters that have an entry in it."""
+    import dataclasses
+
+    if preset is None:
+        return specs
+    of = _preset_of(preset, sorted({s.filter for s in specs}))
+    return [dataclasses.replace(s, preset=of[s.filter]) if of[s.filter] else s for s in specs]
 
 
 def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
@@ -219,6 +244,7 @@ def cmd_bench(args) -> int:
     sets = _parse_sets(args.set, sorted(set(names) | {"enkf"}))
     specs = bench_specs(names, sizes, dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
                         budget=args.budget, analysis_only=args.analysis_only, filter_params=sets)
+    specs = _with_preset(specs, args.preset)
     records = _run_driver(specs, out, args, keep=False)
     report = bench_report(records, sizes, names, dim=args.dim, n_steps=args.steps, seeds=args.seeds,
                           device=args.device, budget=args.budget, analysis_only=args.analysis_only)
@@ -232,28 +258,23 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from . import plots
     from ._console import warn
     from .experiment.aggregate import aggregate, markdown_table, write_csv
-    from .experiment.reproduce import _x_value
+    from .experiment.reproduce import _x_value, sweep_plot
     from .experiment.sweep import load_sweep
 
     filters = _filters(args.filters) if args.filters else None
     sw = load_sweep(args.name, args.profile, seeds=args.seeds, filters=filters)
     out = _prepare_out(Path(args.out or f"results/sweeps/{sw.name}-{sw.profile}"))
-    specs = sw.specs(device=args.device)
+    specs = _with_preset(sw.specs(device=args.device), args.preset)
     records = _run_driver(specs, out, args, keep=False)
     rows = aggregate(records, lambda r: _x_value(sw, r), x_name=sw.axis)
     write_csv(rows, out / "table.csv")
     md = markdown_table(rows, sw.axis)
     (out / "table.md").write_text(md)
     print(md)
-    fig_rows = [{"filter": r["filter"], "x": r["online_seconds"] if sw.x_measure == "online_seconds" else r[sw.axis],
-                 "error": r["error"], "error_sem": r["error_sem"], "floor": r["floor"], "seeds": r["seeds"],
-                 "level": r[sw.axis] if sw.axis == "budget" else None} for r in rows if r["seeds"]]
-    if fig_rows:
-        fig = plots.sweep_figure(fig_rows, out / f"{sw.name}.png", x="x", xlabel=sw.x_label, logx=sw.log_x,
-                                 ring_zero=sw.axis == "budget", title=f"{sw.title} ({sw.profile})")
+    fig = sweep_plot(sw, rows, out / f"{sw.name}.png")
+    if fig is not None:
         warn(f"wrote {out / 'table.md'}, {out / 'table.csv'}, {fig}")
     failed = [r for r in records if r["status"] != "ok"]
     if failed:
@@ -265,15 +286,18 @@ def cmd_reproduce(args) -> int:
     from ._console import DriverProgress, progress_bar, warn
     from ._torch import set_threads
     from .experiment.driver import prepare
-    from .experiment.reproduce import estimate, plan, reproduce
+    from .experiment.reproduce import calibration, estimate, plan, reproduce
 
     filters = _filters(args.filters) if args.filters else None
     if args.dry_run:
+        cal = calibration(args.calibrate) if args.calibrate else None
+        basis = (f"per-run costs calibrated on {cal['runs']} runs stored in {args.calibrate}" if cal
+                 else "per-run costs measured on this project's 2-core machine")
         for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
-            est = estimate(profile, workers=args.workers, seeds=args.seeds, filters=filters)
+            est = estimate(profile, workers=args.workers, seeds=args.seeds, filters=filters, calibrated=cal)
             print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
                   f"{est['hours_on_2_cores']:.1f} h on 2 cores, {est['core_hours'] / args.workers:.1f} h on "
-                  f"{args.workers} worker(s) (one thread each; measured per-run costs of this machine)")
+                  f"{args.workers} worker(s) (one thread each; {basis})")
             for name, v in est["sweeps"].items():
                 print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
         return 0
@@ -336,7 +360,7 @@ def cmd_assimilate(args) -> int:
     series = obsio.read_observations(args.observations, model.dim_y, model_name=model.name)
     x0 = obsio.read_initial_ensemble(args.x0, args.N, model.dim_x) if args.x0 else None
     n_particles = len(x0) if x0 is not None else (args.N or 1000)
-    flt = gff.make(name, device=args.device, seed=args.seed, **sets)
+    flt = gff.make(name, device=args.device, seed=args.seed, preset=_preset_of(args.preset, [name])[name], **sets)
     if flt.requires_likelihood and not model.has_likelihood:
         raise UsageError(f"filter {name!r} needs a model with log_likelihood; {model.name!r} has none")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(model.name)).strip("_") or "model"
@@ -387,6 +411,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (0, 1, 4, 16)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="set a hyper-parameter (filter.key=value for one filter); repeatable")
+    _preset_arg(p)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")
     p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
@@ -394,6 +419,11 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="reference particles (default per model)")
     p.add_argument("--out", default=None, help="output folder")
     _executor(p)
+
+
+def _preset_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default=None, help="tuned hyper-parameters (a name from 'genfilter presets' or a "
+                                                  "JSON file) for the filters it has; --set applies on top")
 
 
 def _executor(p: argparse.ArgumentParser) -> None:
@@ -424,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_at_least(1, "seeds"), default=1, help="number of seeds (truths) to average over")
     p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (default: each filter's own)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="as for compare")
+    _preset_arg(p)
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
     p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
@@ -440,11 +471,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
     p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
     p.add_argument("--out", default=None, help="output folder (default results/sweeps/NAME-PROFILE)")
+    _preset_arg(p)
     _executor(p)
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("reproduce", help="every figure and table of the paper's §IV (resumable)")
     p.add_argument("--profile", default=None, help="quick (default; a 2-core laptop) or paper")
     p.add_argument("--dry-run", action="store_true", help="print run counts and cost estimates only")
+    p.add_argument("--calibrate", default=None, metavar="DIR",
+                   help="with --dry-run: correct the cost model with the run records stored in DIR")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
     p.add_argument("--seeds", type=_at_least(1, "seeds"), default=None, help="override every sweep's seed count")
     p.add_argument("--filters", default=None, help="comma-separated subset of filters")
@@ -454,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default results/reproduce-PROFILE)")
     _executor(p)
     p.set_defaults(func=cmd_reproduce)
+    from ._cli_tune import add_parsers
+
+    add_parsers(sub, _at_least)
     p = sub.add_parser("plot", help="figures from stored records in DIR")
     p.add_argument("dir")
     p.set_defaults(func=cmd_plot)
@@ -474,6 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--x0", default=None, metavar="FILE.npy", help="initial ensemble (N, dim_x) instead of the "
                                                                   "model's initial law")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="set a filter hyper-parameter; repeatable")
+    _preset_arg(p)
     p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (learned filters)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")

@@ -9,7 +9,8 @@ import numpy as np
 
 from ._validate import as_rows, check_array
 
-__all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "truth_switching"]
+__all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "analysis_crossings",
+           "truth_switching"]
 
 
 def _as_2d(a, what):
@@ -136,6 +137,26 @@ def path_crossings(particles, coords) -> np.ndarray:
         later = np.take_along_axis(nxt, order, axis=1)
         out += np.mean(later[:, :-1] > later[:, 1:], axis=1)
     return out / len(ks)
+
+
+def analysis_crossings(forecast, analysis, coords) -> float:
+    """Fraction of neighbouring forecast particles (in the order of each coordinate of ``coords``)
+    whose order the analysis reverses: 0 for a map that is monotone in those coordinates (as an
+    optimal-transport or Knothe-Rosenblatt map is), about 0.5 for one that scrambles them.
+
+    This is the analysis's own share of the criss-crossing of particle paths; crossings between
+    consecutive analyses (:func:`path_crossings`) also count the forecast noise, which at large N
+    reorders neighbours whatever the filter does.
+    """
+    f, a = _as_2d(forecast, "forecast"), _as_2d(analysis, "analysis")
+    if f.shape != a.shape or len(f) < 2:
+        raise ValueError(f"forecast {f.shape} and analysis {a.shape} must have one shape with N >= 2")
+    ks = _coords(coords, f.shape[1], "analysis_crossings")
+    total = 0.0
+    for k in ks:
+        later = a[np.argsort(f[:, k], kind="stable"), k]
+        total += float(np.mean(later[:-1] > later[1:]))
+    return total / len(ks)
 
 
 def truth_switching(truth, coords) -> np.ndarray:

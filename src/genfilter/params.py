@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-__all__ = ["Params", "param", "like", "parse_value"]
+__all__ = ["Params", "param", "like", "parse_value", "Dim", "log_range", "linear_range", "int_range", "choice"]
 
 
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,
@@ -130,3 +131,83 @@ def parse_value(cls: type[Params], name: str, text: str) -> Any:
         raise ValueError(f"{cls._owner()}: parameter {name!r}: cannot read {text!r} as "
                          f"{type(default).__name__}") from None
     return text
+
+
+# -- search spaces (the tuning procedure's data, declared beside each filter's Params) -------------
+KINDS = ("log", "linear", "int", "int-log", "choice")
+
+
+@dataclass(frozen=True)
+class Dim:
+    """One searched hyper-parameter: ``kind`` is "log" or "linear" (floats in [lo, hi]), "int" or
+    "int-log" (integers in [lo, hi]) or "choice" (one of ``choices``)."""
+
+    kind: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"search-space kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.kind == "choice":
+            if not self.choices:
+                raise ValueError("a 'choice' dimension needs at least one choice")
+        elif self.lo is None or self.hi is None or not self.lo <= self.hi or \
+                (self.kind in ("log", "int-log") and self.lo <= 0):
+            raise ValueError(f"a {self.kind!r} dimension needs 0 < lo <= hi (log) or lo <= hi, "
+                             f"got lo={self.lo!r}, hi={self.hi!r}")
+
+    def suggest(self, trial: Any, name: str) -> Any:
+        """Draw this dimension from an Optuna ``trial`` (duck-typed: no import of Optuna here)."""
+        if self.kind == "choice":
+            return trial.suggest_categorical(name, list(self.choices))
+        if self.kind in ("int", "int-log"):
+            return trial.suggest_int(name, int(self.lo), int(self.hi), log=self.kind == "int-log")
+        return trial.suggest_float(name, float(self.lo), float(self.hi), log=self.kind == "log")
+
+    def describe(self) -> str:
+        if self.kind == "choice":
+            return "choice:" + ",".join(str(c) for c in self.choices)
+        return f"{self.kind}:{self.lo:g}:{self.hi:g}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "lo": self.lo, "hi": self.hi, "choices": list(self.choices)}
+
+    @classmethod
+    def parse(cls, text: str) -> "Dim":
+        """``log:1e-4:1e-2``, ``int:1:4``, ``int-log:32:512``, ``linear:0:0.3`` or ``choice:a,b,c``."""
+        kind, _, rest = text.partition(":")
+        try:
+            if kind == "choice":
+                return cls("choice", choices=tuple(_scalar(c) for c in rest.split(",") if c != ""))
+            lo, hi = rest.split(":")
+            return cls(kind, float(lo), float(hi))
+        except ValueError as exc:
+            raise ValueError(f"cannot read search-space dimension {text!r} ({exc}); write e.g. log:1e-4:1e-2, "
+                             "int:1:4, int-log:32:512, linear:0:0.3 or choice:0,0.001,0.01") from None
+
+
+def _scalar(text: str) -> Any:
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def log_range(lo: float, hi: float) -> Dim:
+    return Dim("log", lo, hi)
+
+
+def linear_range(lo: float, hi: float) -> Dim:
+    return Dim("linear", lo, hi)
+
+
+def int_range(lo: int, hi: int, *, log: bool = False) -> Dim:
+    return Dim("int-log" if log else "int", lo, hi)
+
+
+def choice(*options: Any) -> Dim:
+    return Dim("choice", choices=tuple(options))

@@ -266,10 +266,12 @@ def lorenz_density(results_by_n: Mapping[int, Mapping[str, "RunResult"]], path: 
 
 # -- Fig. 2 ----------------------------------------------------------------------------------------------
 def sweep_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, x: str, xlabel: str, logx: bool = False,
-                 logy: bool = True, ring_zero: bool = False, title: str | None = None, return_figure: bool = False):
+                 logy: bool = True, ring_zero: bool = False, title: str | None = None, floor_flat: bool = False,
+                 return_figure: bool = False):
     """Paper Fig. 2: time-averaged aa-SW2 against ``rows[i][x]``, one line per filter with error bars
     (standard error over seeds), the sampling floor dashed black (one value per x: the mean floor of
-    the rows at that x).
+    the rows at that x; with ``floor_flat`` one horizontal line at the mean of all rows' floors, for
+    an x that is a measured cost and does not change the floor, such as online seconds).
 
     ``rows``: dicts with "filter", ``x``, "error", "error_sem" (or None), "floor", "seeds", and
     optionally "level" (the budget level). ``ring_zero`` draws an open ring around the zero-budget
@@ -328,7 +330,10 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, x: str,
         f = _num(r.get("floor"))
         if np.isfinite(f):
             floors.setdefault(_num(r[x]), []).append(f)
-    if floors:
+    if floors and floor_flat:
+        ax.axhline(float(np.mean([f for v in floors.values() for f in v])), color="k", ls="--", lw=1.0,
+                   label="sampling floor", gid="floor")
+    elif floors:
         fx = sorted(floors)
         ax.plot(fx, [float(np.mean(floors[v])) for v in fx], "k--", lw=1.0, label="sampling floor", gid="floor")
     if ringed:
@@ -368,7 +373,7 @@ def switching_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, tit
     fig = _figure(figsize=(max(5.0, 1.1 * len(rows) + 2.5), 3.4))
     axes = fig.subplots(1, 2)
     panels = (("switching", "mode switches per particle and step"),
-              ("crossings", "path crossings per neighbour pair and step"))
+              ("crossings", "neighbour pairs the analysis crosses"))
     for ax, (key, ylabel) in zip(axes, panels):
         vals = np.array([_num(r.get(key)) for r in rows])
         sem = np.array([_num(r.get(f"{key}_sem")) for r in rows])

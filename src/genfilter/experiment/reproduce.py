@@ -26,7 +26,7 @@ from .driver import run_specs
 from .store import ResultStore
 from .sweep import PAPER_SWEEPS, Sweep, load_sweep
 
-__all__ = ["plan", "reproduce", "estimate", "COSTS"]
+__all__ = ["plan", "reproduce", "estimate", "calibration", "COSTS", "sweep_plot"]
 
 # Density figures: (sweep, N) whose seed-0 runs keep their ensembles, per profile
 DENSITY = {"paper": {"particles": [10_000], "l63-particles": [100, 1000]},
@@ -79,13 +79,37 @@ def _run_cost(spec) -> float:
     return scale * (spin + (steps - 1) * online)
 
 
-def estimate(profile: str, workers: int = 2, **kw) -> dict[str, Any]:
-    """Run count and a cost estimate (hours on 2 cores and on ``workers`` workers) from :data:`COSTS`."""
+def calibration(folder: str | os.PathLike) -> dict[str, Any]:
+    """Correct :data:`COSTS` with the runs stored in ``folder`` (on the machine that made them): a per-run
+    overhead (the median wall time of the EnKF/SIR runs, whose own cost is ~0) and per filter the
+    median of (wall - overhead) / estimate. Returns {"overhead": s, "factors": {filter: f}, "runs": k}."""
+    from .spec import RunSpec
+
+    store = ResultStore(Path(folder))
+    recs = [r for r in store.records() if r.get("status") == "ok" and r.get("wall_seconds") and r.get("spec")]
+    if not recs:
+        raise ValueError(f"no finished run records in {folder} to calibrate the cost model on")
+    cheap = [r["wall_seconds"] for r in recs if r["spec"]["filter"] in ("enkf", "sir")]
+    overhead = float(np.median(cheap)) if cheap else 0.0
+    ratios: dict[str, list[float]] = {}
+    for r in recs:
+        spec = RunSpec(**r["spec"])
+        est = _run_cost(spec)
+        if spec.filter not in ("enkf", "sir") and est > 0:
+            ratios.setdefault(spec.filter, []).append(max(r["wall_seconds"] - overhead, 0.0) / est)
+    return {"overhead": overhead, "factors": {f: float(np.median(v)) for f, v in ratios.items()}, "runs": len(recs)}
+
+
+def estimate(profile: str, workers: int = 2, *, calibrated: dict | None = None, **kw) -> dict[str, Any]:
+    """Run count and a cost estimate (hours on 2 cores and on ``workers`` workers) from :data:`COSTS`,
+    corrected by ``calibrated`` (:func:`calibration`) where given."""
     sweeps, specs = plan(profile, **kw)
+    factors = (calibrated or {}).get("factors", {})
+    overhead = (calibrated or {}).get("overhead", 0.0)
     per_sweep = {}
     for sw in sweeps:
         mine = [s for s in specs if s.tag.startswith(sw.name + ":")]
-        run_s = sum(_run_cost(s) for s in mine)
+        run_s = sum(overhead + factors.get(s.filter, 1.0) * _run_cost(s) for s in mine)
         groups = {(s.seed, s.n_steps, s.n_particles if sw.axis != "n_particles" else 0,
                    tuple(sorted(s.model_params.items()))) for s in mine}
         if sw.model.startswith("lorenz"):
@@ -140,7 +164,6 @@ def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, w
 def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, store: ResultStore, *,
                   wall: float, workers: int, missing: int = 0) -> Path:
     """Tables, figures and RESULTS.md from the records of :func:`reproduce`."""
-    from .. import plots
 
     fig_dir, tab_dir = out / "figures", out / "tables"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -153,15 +176,7 @@ def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, 
         write_csv(rows, tab_dir / f"{sw.name}.csv")
         md = markdown_table(rows, sw.axis)
         (tab_dir / f"{sw.name}.md").write_text(md)
-        fig_rows = []
-        for r in rows:
-            if not r["seeds"]:
-                continue
-            x = r["online_seconds"] if sw.x_measure == "online_seconds" else r[sw.axis]
-            fig_rows.append({"filter": r["filter"], "x": x, "error": r["error"], "error_sem": r["error_sem"],
-                             "floor": r["floor"], "seeds": r["seeds"], "level": r[sw.axis] if sw.axis == "budget" else None})
-        fig = plots.sweep_figure(fig_rows, fig_dir / f"{sw.name}.png", x="x", xlabel=sw.x_label, logx=sw.log_x,
-                                 ring_zero=sw.axis == "budget", title=f"{sw.title} ({profile})")
+        fig = sweep_plot(sw, rows, fig_dir / f"{sw.name}.png")
         sections.append((sw, md, fig))
     density_figs = _density_figures(out, fig_dir, sweeps, specs, records, store, profile)
     switching_md, switching_figs = _switching(aggregates, fig_dir, tab_dir, profile)
@@ -170,6 +185,19 @@ def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, 
     path.write_text(_results_md(profile, sweeps, sections, density_figs, switching_md, switching_figs, claims,
                                 records, wall, workers, out, missing))
     return path
+
+
+def sweep_plot(sw, rows: list[dict], path: Path) -> Path | None:
+    """The figure of one sweep from its aggregate rows (None when no point has a finished run)."""
+    fig_rows = [{"filter": r["filter"], "x": r["online_seconds"] if sw.x_measure == "online_seconds" else r[sw.axis],
+                 "error": r["error"], "error_sem": r["error_sem"], "floor": r["floor"], "seeds": r["seeds"],
+                 "level": r[sw.axis] if sw.axis == "budget" else None} for r in rows if r["seeds"]]
+    if not fig_rows:
+        return None
+    from .. import plots
+
+    return plots.sweep_figure(fig_rows, path, x="x", xlabel=sw.x_label, logx=sw.log_x, ring_zero=sw.axis == "budget",
+                              floor_flat=sw.x_measure is not None, title=f"{sw.title} ({sw.profile})")
 
 
 def _density_figures(out, fig_dir, sweeps, specs, records, store, profile) -> list[Path]:
@@ -216,7 +244,7 @@ def _density_figures(out, fig_dir, sweeps, specs, records, store, profile) -> li
 
 
 def _switching(aggregates, fig_dir, tab_dir, profile):
-    """Mode switching and path crossings per filter (at each density N), beside the truth's switching."""
+    """Mode switching and analysis crossings per filter (at each density N), beside the truth's switching."""
     from .. import plots
 
     lines, figs = [], []
@@ -231,7 +259,7 @@ def _switching(aggregates, fig_dir, tab_dir, profile):
         lines.append(f"**{label}**: fraction of particles (x mode coordinates) changing sign between consecutive "
                      "analyses, and fraction of neighbouring particle paths crossing; the truth's own switching "
                      "beside them.\n")
-        lines.append("| filter | mode switches / step | path crossings / step | truth switches / step |")
+        lines.append("| filter | mode switches / step | analysis crossings / step | truth switches / step |")
         lines.append("|---|---|---|---|")
         for r in rows:
             lines.append(f"| {r['filter']} | {_pm(r['switching'], r['switching_sem'])} | "

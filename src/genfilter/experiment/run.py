@@ -20,7 +20,7 @@ import numpy as np
 from .._validate import check_array, check_int
 from ..errors import DivergenceError
 from ..filters.base import Filter
-from ..metrics import aa_sw2, rmse, spread
+from ..metrics import aa_sw2, analysis_crossings, rmse, spread
 from ..models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
                            model_output)
 
@@ -98,9 +98,10 @@ def _observation_rows(observations, dim_y: int) -> tuple[np.ndarray, np.ndarray]
 
 def _cycle(model, flt, obs, present, x, rng, *, keep: str, keep_forecasts: bool, truth=None,
            restart: Callable[[int], np.ndarray] | None = None,
-           after_step: Callable[[int, np.ndarray], None] | None = None,
+           after_step: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
            progress: Callable[[int, int], None] | None = None) -> AssimilationResult:
-    """The forecast-analysis cycle shared by :func:`assimilate` and :func:`run`."""
+    """The forecast-analysis cycle shared by :func:`assimilate` and :func:`run`;
+    ``after_step(t, analysis, forecast)`` sees each step's two ensembles."""
     T, (N, n) = len(obs), x.shape
     ll = checked_log_likelihood(model) if model.has_likelihood else None
     particles = np.empty((T + 1, N, n)) if keep == "all" else None
@@ -113,7 +114,7 @@ def _cycle(model, flt, obs, present, x, rng, *, keep: str, keep_forecasts: bool,
     for t in range(T):
         if restart is not None and t > 0:
             x = restart(t)
-        x = _transition(model, x, rng, t + 1)
+        x = xf = _transition(model, x, rng, t + 1)
         if forecasts is not None:
             forecasts[t] = x
         if present[t]:
@@ -130,7 +131,7 @@ def _cycle(model, flt, obs, present, x, rng, *, keep: str, keep_forecasts: bool,
         if truth is not None:
             rm[t] = rmse(x, truth[t + 1])
         if after_step is not None:
-            after_step(t, x)
+            after_step(t, x, xf)
         if progress:
             progress(t + 1, T)
     return AssimilationResult(observations=obs, mean=mean, std=std, seconds=sec, assimilated=present.copy(),
@@ -206,7 +207,7 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
     x = _initial(model, n_particles, rng, x0)
     err = np.full(len(obs), np.nan)
 
-    def score(t, xa):
+    def score(t, xa, _xf):
         if ref is not None:
             err[t] = aa_sw2(xa, ref.quantiles[t])
 
@@ -238,6 +239,7 @@ class RunResult:
     info: dict = field(default_factory=dict)
     paper_error: np.ndarray | None = None   # (n_steps,) the paper code's protocol (see paper_protocol)
     paper_floor: np.ndarray | None = None
+    crossings: np.ndarray | None = None      # (n_steps,) metrics.analysis_crossings, where the model has modes
 
     @property
     def spinup_seconds(self) -> float:
@@ -267,7 +269,7 @@ class RunResult:
         rec = {k: summ[k] for k in ("filter", "model", "n_particles", "seed", "n_steps")}
         rec["summary"] = {k: v for k, v in summ.items() if k not in rec}
         for k in ("error", "floor", "seconds", "rmse", "spread", "truth", "observations", "paper_error",
-                  "paper_floor"):
+                  "paper_floor", "crossings"):
             v = getattr(self, k)
             if v is not None:
                 rec[k] = np.asarray(v).tolist()
@@ -322,9 +324,13 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     paper_rng = np.random.default_rng([seed, 98])
 
     bound = getattr(flt.params, "divergence", 10.0)
+    coords = getattr(model, "mode_coordinates", None)
+    crossings = np.full(n_steps, np.nan) if coords else None
 
-    def score(t, xa):
+    def score(t, xa, xf):
         sp[t] = spread(xa)
+        if crossings is not None:
+            crossings[t] = analysis_crossings(xf, xa, coords)
         if scored:
             err[t] = aa_sw2(xa, reference.quantiles[t])
             scale = float(np.mean(np.sqrt(np.maximum(np.diagonal(reference.covs[t]), 0.0))))
@@ -353,7 +359,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                      info={"filter": repr(flt), "model": model.config(), "device": getattr(flt, "device", "cpu"),
                            "prior": prior, "steps": res.info,
                            "reference": None if not reference else
-                           {"method": reference.method, "size": reference.size}})
+                           {"method": reference.method, "size": reference.size}},
+                     crossings=crossings)
 
 
 def available_memory() -> float:

@@ -135,7 +135,7 @@ def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, re
 
 
 def _trajectory_figures(rec: dict, res, model) -> None:
-    """Mode switching and path crossings per step (metrics.mode_switching etc.), where the model
+    """Mode switching and analysis crossings per step (metrics.mode_switching, analysis_crossings), where the model
     says which coordinates' signs are its modes; beside the truth's own switching."""
     import numpy as np
 
@@ -145,8 +145,8 @@ def _trajectory_figures(rec: dict, res, model) -> None:
     if not coords or len(res.error) < 2 or not hasattr(metrics, "mode_switching"):
         return
     sw = metrics.mode_switching(res.particles, coords)
-    cr = metrics.path_crossings(res.particles, coords)
+    cr = res.crossings if res.crossings is not None else metrics.path_crossings(res.particles, coords)
     tr = metrics.truth_switching(res.truth, coords)
-    rec["switching_steps"], rec["crossings_steps"] = sw.tolist(), cr.tolist()
+    rec["switching_steps"], rec["crossings_steps"] = sw.tolist(), np.asarray(cr).tolist()
     rec["summary"].update(switching=float(np.mean(sw)), crossings=float(np.mean(cr)),
                           truth_switching=float(np.mean(tr)))

@@ -4,7 +4,8 @@ profiles it runs at (``paper``: the paper's sizes; ``quick``: minutes on a lapto
 A sweep file names the model (and fixed model parameters), the ``axis`` that varies — a model
 parameter such as ``dim``, ``n_particles`` or the online ``budget`` level — the filters, and per
 profile the ``values`` of the axis, ``n_particles``, ``n_steps``, ``seeds`` and optionally
-``reference_size`` and ``filter_params``. ``sweeps/profiles.toml`` holds settings that every
+``reference_size``, ``filter_params`` and ``preset`` (tuned settings for the filters it has, applied
+under ``filter_params``; ``{budget}`` in its name is the run's budget level). ``sweeps/profiles.toml`` holds settings that every
 sweep of a profile shares. Every (value, filter, seed) is one independent run with its own
 truth and its own spin-up (the filter's seed is the run's seed).
 """
@@ -64,6 +65,7 @@ class Sweep:
     x_label: str = ""
     x_measure: str | None = None
     log_x: bool = False
+    preset: str | None = None     # tuned settings for the filters it has; "{budget}" is the run's level
 
     def specs(self, *, device: str = "cpu", seed_offset: int = 0) -> list[RunSpec]:
         """Every (value, filter, seed) as a :class:`RunSpec` tagged with this sweep's name."""
@@ -90,10 +92,24 @@ class Sweep:
                         fp.pop("online_iters", None)
                     out.append(RunSpec(model=self.model, filter=name, n_particles=int(n or 1000),
                                        n_steps=self.n_steps, seed=s, model_params=mp,
-                                       filter_params=fp, budget=budget,
+                                       filter_params=fp, budget=budget, preset=self.preset_for(name, budget),
                                        device=device, reference_size=self.reference_size,
                                        tag=f"{self.name}:{self.axis}={value}"))
         return out
+
+    def preset_for(self, name: str, budget: int | None) -> str | None:
+        """This sweep's preset for filter ``name`` at ``budget`` (None where the preset lacks it)."""
+        if not self.preset:
+            return None
+        from ..presets import read_preset
+
+        preset = self.preset.format(budget=0 if budget is None else budget)
+        try:
+            entries = read_preset(preset).get("filters", {})
+        except ValueError:
+            raise ValueError(f"sweep {self.name!r}, profile {self.profile!r}: {preset!r} is not a preset "
+                             "(see genfilter presets)") from None
+        return preset if name in entries else None
 
     def x_of(self, spec: RunSpec):
         """The axis value of one of this sweep's specs."""
@@ -144,7 +160,7 @@ def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | None =
                   model_params=dict(data.get("model_params", {})), filter_params=fparams,
                   reference_size=prof.get("reference_size"), title=data.get("title", data["name"]),
                   x_label=data.get("x_label", data["axis"]), x_measure=data.get("x_measure"),
-                  log_x=bool(data.get("log_x", False)))
+                  log_x=bool(data.get("log_x", False)), preset=prof.get("preset"))
     if sweep.axis not in _AXES_OF_RUN and sweep.n_particles is None:
         raise ValueError(f"sweep {sweep.name!r}, profile {profile!r}: n_particles is needed")
     return sweep

@@ -43,8 +43,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..integrate import odeint, sdeint
-from ..params import param
-from .learned import LearnedFilter, NetParams, TimeParams, TrainingParams
+from ..params import int_range, linear_range, log_range, param
+from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TimeParams, TrainingParams
 
 __all__ = [
     "FMF",
@@ -154,6 +154,9 @@ class InterpolantFilter(LearnedFilter):
 
     Params = InterpolantParams
     online_iters_per_level = 16
+    search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
+                               "time_scale": log_range(2.0, 100.0)},
+                    "stage2": ONLINE_SPACE}
 
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
@@ -169,7 +172,7 @@ class InterpolantFilter(LearnedFilter):
         p = self.params
         n_eps, delta = p.eps, p.tau_clip
         w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
-        size = min(p.batch_size, x.shape[0])
+        size = min(p.batch(spinup), x.shape[0])
         h = p.smoothing
         shrink = math.sqrt(1.0 - h * h)
 
@@ -233,6 +236,8 @@ class SIFODE(InterpolantFilter):
 
     name = "sif-ode"
     Params = SIFODEParams
+    search_space = {"stage1": {**InterpolantFilter.search_space["stage1"], "eps": log_range(0.05, 1.0)},
+                    "stage2": ONLINE_SPACE}
 
 
 class SIFSDE(InterpolantFilter):
@@ -240,3 +245,6 @@ class SIFSDE(InterpolantFilter):
 
     name = "sif-sde"
     Params = SIFSDEParams
+    search_space = {"stage1": {**InterpolantFilter.search_space["stage1"], "eps": log_range(0.05, 1.0),
+                               "lam": linear_range(0.2, 2.0)},
+                    "stage2": ONLINE_SPACE}

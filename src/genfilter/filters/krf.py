@@ -42,9 +42,9 @@ import torch
 from ..errors import InversionError, NonFiniteError
 from ..nn import fit as nn_fit
 from ..nn.monotone import MonotoneTriangularMap
-from ..params import like, param
+from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import LearnedFilter, NetParams, TrainingParams
+from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -81,6 +81,10 @@ class KRF(LearnedFilter):
     name = "krf"
     Params = KRFParams
     online_iters_per_level = 16
+    search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(500, 3000, log=True),
+                               "head_width": int_range(8, 64, log=True), "quad_nodes": int_range(4, 16),
+                               "smoothing": linear_range(0.0, 0.3), "affine": choice(False, True)},
+                    "stage2": ONLINE_SPACE}
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
@@ -123,7 +127,7 @@ class KRF(LearnedFilter):
         w = self._whiten(x, y).to(x.dtype)
 
         def loss_fn(_k: int) -> torch.Tensor:
-            i = self.batch_indices(n, p.batch_size)
+            i = self.batch_indices(n, p.batch(spinup))
             wb, yb = w[i], y[i]
             if p.smoothing > 0:  # kernel-smoothed empirical joint: a smoother map, less degeneracy
                 wb = wb + p.smoothing * torch.randn(wb.shape, generator=self.gen, device=self.device)

@@ -20,9 +20,13 @@ particles at ``y_obs`` -> standardised analysis particles), and nothing else.
 from __future__ import annotations
 
 import abc
+import copy
+import hashlib
+import json
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Iterator
 
 import numpy as np
 import torch
@@ -32,10 +36,11 @@ from .._validate import check_int
 from ..nn.mlp import ACTIVATIONS
 from ..nn.pairs import independent_pairs
 from ..nn.train import OptimConfig
-from ..params import Params, param
+from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
 
-__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Standardizer", "BUDGET_LEVELS"]
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Standardizer", "BUDGET_LEVELS",
+           "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
 
@@ -74,11 +79,16 @@ class TrainingParams(FilterParams):
     lr: float = param(1e-3, lo=1e-8, hi=1.0, doc="spin-up learning rate")
     online_lr: float = param(1e-4, lo=1e-8, hi=1.0, doc="online learning rate")
     batch_size: int = param(256, lo=2, hi=10**6, doc="mini-batch size (capped at N)")
+    online_batch_size: int = param(0, lo=0, hi=10**6, doc="mini-batch size online (0 = batch_size)")
     weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay")
     online_weight_decay: float = param(0.0, lo=0.0, hi=1.0, doc="AdamW weight decay online")
     warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of iterations of linear LR warm-up")
     grad_clip: float = param(1.0, lo=0.0, hi=1e6, doc="gradient-norm clip (0 = off)")
     schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
+
+    def batch(self, spinup: bool) -> int:
+        """Mini-batch size of the spin-up (``True``) or online (``False``) regime."""
+        return self.batch_size if spinup or self.online_batch_size == 0 else self.online_batch_size
 
     def optim(self, spinup: bool) -> OptimConfig:
         """Optimiser settings of the spin-up (``True``) or online (``False``) regime."""
@@ -87,6 +97,25 @@ class TrainingParams(FilterParams):
                                grad_clip=self.grad_clip, schedule=self.schedule)
         return OptimConfig(lr=self.online_lr, weight_decay=self.online_weight_decay, warmup_frac=0.0,
                            grad_clip=self.grad_clip, schedule="constant")
+
+
+# Stage 2 of the tuning (paper sec. IV-A): the online optimiser at a budget level. The level fixes the
+# iterations; these settings decide what they buy. Shared by every learned filter.
+# The spin-up dimensions every learned filter shares (stage 1); a filter adds its own.
+TRAINING_SPACE: dict[str, Dim] = {
+    "width": int_range(32, 192, log=True),
+    "depth": int_range(1, 3),
+    "lr": log_range(3e-4, 1e-2),
+    "batch_size": int_range(128, 1024, log=True),
+    "spinup_iters": int_range(500, 4000, log=True),
+    "weight_decay": choice(0.0, 1e-3, 1e-2),
+}
+
+ONLINE_SPACE: dict[str, Dim] = {
+    "online_lr": log_range(1e-5, 1e-2),
+    "online_batch_size": int_range(64, 1024, log=True),
+    "online_weight_decay": choice(0.0, 1e-3, 1e-2, 1e-1),
+}
 
 
 class Standardizer:
@@ -117,6 +146,9 @@ class LearnedFilter(Filter):
 
     online_iters_per_level: ClassVar[int] = 16
     has_budget = True
+    # The tuning's search spaces (DESIGN §8): "stage1" the spin-up's architecture and training,
+    # "stage2" the online optimiser. Ranges are bounded so one trial costs at most a few default runs.
+    search_space: ClassVar[dict[str, dict[str, Dim]]] = {"stage1": {}, "stage2": ONLINE_SPACE}
 
     def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
                  budget: int | None = None, **overrides: Any) -> None:
@@ -143,18 +175,28 @@ class LearnedFilter(Filter):
         std = Standardizer(x, y)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
         spinup = not self.built
-        if spinup:
-            with torch.random.fork_rng(devices=[self.device] if self.device.startswith("cuda") else []):
-                torch.manual_seed(self.seed)
-                self.build(n, m)
-            self.built, self.dims = True, (n, m)
         p = self.params
         iters = p.spinup_iters if spinup else p.online_iters
-        synchronize(self.device)
-        t0 = time.perf_counter()
-        log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
-        synchronize(self.device)
-        t1 = time.perf_counter()
+        key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None
+        if key is not None and key in _SPINUPS:
+            state, log, seconds = _SPINUPS[key]
+            self.__dict__.update(copy.deepcopy(state))
+            t1 = time.perf_counter()
+            t0 = t1 - seconds
+        else:
+            if spinup:
+                with torch.random.fork_rng(devices=[self.device] if self.device.startswith("cuda") else []):
+                    torch.manual_seed(self.seed)
+                    self.build(n, m)
+                self.built, self.dims = True, (n, m)
+            synchronize(self.device)
+            t0 = time.perf_counter()
+            log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
+            synchronize(self.device)
+            t1 = time.perf_counter()
+            if key is not None:
+                state = {k: v for k, v in self.__dict__.items() if k not in ("params", "info")}
+                _SPINUPS[key] = (copy.deepcopy(state), log, t1 - t0)
         self.transport_info: dict[str, Any] = {}  # a subclass may record transport diagnostics here
         with torch.no_grad():
             xa = self.transport(xs, ys, yo)
@@ -165,6 +207,16 @@ class LearnedFilter(Filter):
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
                      "transport_seconds": t2 - t1, **log, **self.transport_info}
         return std.x_inverse(out)
+
+    def _spinup_key(self, xs: torch.Tensor, ys: torch.Tensor) -> str:
+        """What decides the spin-up: class, every setting but the online ones, seed, device, the pairs."""
+        settings = {k: v for k, v in self.params.as_dict().items()
+                    if not k.startswith("online_") and k != "divergence"}
+        h = hashlib.sha1(json.dumps([type(self).__qualname__, settings, self.seed, self.device],
+                                    sort_keys=True, default=str).encode())
+        h.update(xs.cpu().numpy().tobytes())
+        h.update(ys.cpu().numpy().tobytes())
+        return h.hexdigest()
 
     # -- helpers for subclasses -----------------------------------------------------------------
     def batch_indices(self, n: int, size: int) -> torch.Tensor:
@@ -193,3 +245,23 @@ class LearnedFilter(Filter):
     @abc.abstractmethod
     def transport(self, x: torch.Tensor, y: torch.Tensor, y_obs: torch.Tensor) -> torch.Tensor:
         """Standardised forecast ``x`` (with own simulated ``y``) at ``y_obs`` (1, m) -> analysis."""
+
+
+_SPINUPS: dict | None = None
+
+
+@contextmanager
+def reuse_spinups(store: dict | None = None) -> Iterator[dict]:
+    """Inside this block a learned filter whose spin-up would repeat one already trained (same class,
+    same settings but the online ones, same seed and device, same standardised pairs) restores that
+    trained state instead of training again: on the CPU the result is bit-identical to training.
+
+    The tuning's stage 2 and the preset comparison use it to warm-start every trial from its seed's
+    own spin-up, as the paper's procedure prescribes, at the cost of one spin-up per seed.
+    """
+    global _SPINUPS
+    previous, _SPINUPS = _SPINUPS, ({} if store is None else store)
+    try:
+        yield _SPINUPS
+    finally:
+        _SPINUPS = previous

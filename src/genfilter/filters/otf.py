@@ -21,8 +21,8 @@ import torch
 from torch import nn
 
 from .. import nn as gnn
-from ..params import like, param
-from .learned import LearnedFilter, NetParams, TrainingParams
+from ..params import int_range, like, log_range, param
+from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -51,6 +51,10 @@ class OTF(LearnedFilter):
     name = "otf"
     Params = OTFParams
     online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
+    search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(200, 2000, log=True),
+                               "map_steps": int_range(1, 8), "critic_lr_ratio": log_range(0.1, 1.0),
+                               "critic_width": int_range(32, 192, log=True)},
+                    "stage2": ONLINE_SPACE}
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
@@ -73,11 +77,11 @@ class OTF(LearnedFilter):
         cfg_f = dataclasses.replace(cfg_t, lr=cfg_t.lr * p.critic_lr_ratio)
         log = {}
         if iters > 0:
-            log = self._train(x, y, iters, cfg_t, cfg_f)
+            log = self._train(x, y, iters, cfg_t, cfg_f, p.batch(spinup))
         log["saddle"] = self.saddle_value(x, y)
         return log
 
-    def _train(self, x, y, iters, cfg_t, cfg_f) -> dict:
+    def _train(self, x, y, iters, cfg_t, cfg_f, batch: int) -> dict:
         p = self.params
         t_params = [q for q in self.map.parameters() if q.requires_grad]
         f_params = [q for q in self.critic.parameters() if q.requires_grad]
@@ -88,7 +92,7 @@ class OTF(LearnedFilter):
         where = self.where()
         for k in range(iters):
             for _ in range(p.map_steps):
-                xj, yj, xbar = self.independent_pairs(x, y, p.batch_size)
+                xj, yj, xbar = self.independent_pairs(x, y, batch)
                 tx = self.apply_map(xbar, yj)
                 loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
                 _step(opt_t, t_params, loss_t, cfg_t.grad_clip)

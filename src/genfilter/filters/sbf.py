@@ -38,8 +38,8 @@ import torch
 from torch import nn
 
 from ..nn import EMA, ConditionalNet, OptimConfig, derangement, fit as fit_module
-from ..params import like, param
-from .learned import LearnedFilter, NetParams, TimeParams, TrainingParams
+from ..params import int_range, like, log_range, param
+from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TimeParams, TrainingParams
 
 __all__ = ["SBF", "SBFParams", "SchrodingerBridge"]
 
@@ -85,6 +85,7 @@ class SchrodingerBridge:
 
     def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator) -> None:
         self.p, self.device, self.gen = p, device, gen
+        self.batch = p.batch_size   # trajectories per gradient step; SBF.fit sets it per regime
         self.dim_x, self.dim_y = dim_x, dim_y
         self.K, self.g = p.steps, p.g
 
@@ -186,7 +187,7 @@ class SchrodingerBridge:
 
     def _fit_policy(self, net, ema, pts, zs, y, iters, cfg, *, where: str, step: int) -> list[float]:
         """Fit ``net`` on simulated points against the other direction's drifts ``zs``."""
-        b = min(self.p.batch_size, y.shape[0])
+        b = min(self.batch, y.shape[0])
         if ema is not None:
             ema.restart()
         return fit_module(net, lambda k: self._loss(net, pts, zs, y, b), iters, cfg, where=where, step=step,
@@ -211,6 +212,10 @@ class SBF(LearnedFilter):
     name = "sbf"
     Params = SBFParams
     online_iters_per_level: ClassVar[int] = 16
+    search_space = {"stage1": {**TRAINING_SPACE, "batch_size": int_range(16, 128, log=True),
+                               "spinup_iters": int_range(100, 600, log=True), "spinup_stages": int_range(2, 6),
+                               "steps": int_range(10, 40), "g": log_range(0.3, 3.0)},
+                    "stage2": {**ONLINE_SPACE, "online_batch_size": int_range(16, 128, log=True)}}
 
     def build(self, dim_x: int, dim_y: int) -> None:
         self.bridge = SchrodingerBridge(dim_x, dim_y, self.params, device=self.device, gen=self.gen)
@@ -220,6 +225,7 @@ class SBF(LearnedFilter):
         if iters <= 0:
             return {"stages": 0}
         cfg = p.optim(spinup)
+        br.batch = p.batch(spinup)
         stages = p.spinup_stages if spinup else p.online_stages
         n = x.shape[0]
         m = min(n, p.max_trajectories)

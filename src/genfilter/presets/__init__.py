@@ -1,7 +1,7 @@
 """Shipped and tuned hyper-parameter presets.
 
 A preset is a JSON file ``{"filters": {name: {"params": {...}, "expected": {...}, "source": "..."}}}``.
-Shipped presets are the ``*.json`` files of this folder (none ship yet: tuning writes them);
+Shipped presets are the ``*.json`` files of this folder, written by ``genfilter tune preset``;
 ``preset`` is a shipped name or a path to a JSON file. ``expected`` records the scores a
 preset reached when it was made (DAPPER's habit), so a user can see what to expect.
 """
@@ -13,7 +13,7 @@ from typing import Any
 
 HERE = Path(__file__).resolve().parent
 
-__all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry"]
+__all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry", "list_presets"]
 
 
 def preset_path(preset: str) -> Path:
@@ -28,7 +28,10 @@ def read_preset(preset: str) -> dict[str, Any]:
     if not path.exists():
         shipped = sorted(q.stem for q in HERE.glob("*.json"))
         raise ValueError(f"unknown preset {preset!r}; shipped: {', '.join(shipped) or 'none'}, or give a JSON path")
-    return json.loads(path.read_text())
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"preset {preset!r} ({path}) cannot be read: {exc}") from None
 
 
 def load_preset(name: str, preset: str, params_cls) -> Any:
@@ -41,9 +44,21 @@ def load_preset(name: str, preset: str, params_cls) -> Any:
 
 def write_preset_entry(path: str | Path, name: str, params: dict, expected: dict, source: str) -> None:
     """Add or replace one filter's entry in a preset file, atomically."""
+    import fcntl
+    import os
+
     path = Path(path)
-    data = json.loads(path.read_text()) if path.exists() else {"filters": {}}
-    data.setdefault("filters", {})[name] = {"params": params, "expected": expected, "source": source}
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
-    tmp.replace(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:   # tuners of other filters write too
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        data = json.loads(path.read_text()) if path.exists() else {"filters": {}}
+        data.setdefault("filters", {})[name] = {"params": params, "expected": expected, "source": source}
+        tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+    path.with_suffix(path.suffix + ".lock").unlink(missing_ok=True)
+
+
+def list_presets() -> dict[str, dict[str, Any]]:
+    """Every shipped preset: name -> its filters' entries."""
+    return {p.stem: json.loads(p.read_text()).get("filters", {}) for p in sorted(HERE.glob("*.json"))}

@@ -1,0 +1,229 @@
+"""``genfilter tune`` (the two-stage tuning, :mod:`genfilter.experiment.tune`) and ``genfilter presets``.
+
+``tune stage1|stage2`` run or resume a study; ``tune report`` prints its best trials and writes
+Optuna's plots; ``tune preset`` writes a study's incumbent as a preset entry; ``tune check``
+compares a preset with the defaults on fresh seeds; ``tune --show-space NAME`` prints a space.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_parsers"]
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """``1000,1001`` or ``2000-2003``."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                a, b = part.split("-")
+                out += range(int(a), int(b) + 1)
+            elif part.strip():
+                out.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seeds must be integers such as 1000,1001 or 2000-2003, got {text!r}") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be non-negative integers, got {text!r}")
+    return tuple(out)
+
+
+def _space_overrides(items) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--space expects name=kind:lo:hi (or name=off), got {item!r}")
+        key, text = item.split("=", 1)
+        out[key.strip()] = text.strip()
+    return out
+
+
+def _setup(args, stage: int | None = None):
+    from . import filters as gff
+    from .experiment.tune import TuneSetup, stage1_incumbent
+    from .params import parse_value
+
+    gff.get_class(args.filter)
+    stage = stage or (1 if args.action == "stage1" else 2)
+    budget = getattr(args, "budget", None)
+    base: dict[str, Any] = {}
+    cls = gff.get_class(args.filter).Params
+    for item in getattr(args, "set", None) or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        base[k] = parse_value(cls, k, v)
+    kw = dict(filter=args.filter, stage=stage, budget=budget if stage == 2 else None,
+              model=args.model, model_params={"dim": args.dim} if args.model in ("quadratic", "linear-gaussian")
+              else {}, n_particles=args.N, n_steps=args.steps, stage1_steps=args.stage1_steps, seeds=args.seeds,
+              space=_space_overrides(getattr(args, "space", None)), reference_size=args.reference_size,
+              device=args.device)
+    setup = TuneSetup(**kw, base=base)
+    if stage == 2:
+        setup = TuneSetup(**kw, base={**stage1_incumbent(setup, args.storage), **base})
+    setup.dims()       # a bad override fails now
+    return setup
+
+
+def cmd_tune(args) -> int:
+    from ._console import plain_table as table, warn
+    from .experiment import tune as T
+
+    if args.show_space:
+        for stage in (1, 2):
+            space = T.search_space(args.show_space, stage)
+            table([{"parameter": k, "kind": d.kind, "range": d.describe().split(":", 1)[1]} for k, d in space.items()],
+                  f"{args.show_space}: stage {stage} search space")
+        return 0
+    if not args.action:
+        raise ValueError("tune: give stage1, stage2, report, preset or check (or --show-space NAME)")
+    if args.filter is None:
+        raise ValueError(f"tune {args.action}: --filter is required")
+    if args.action == "stage2" and args.budget is None:
+        raise ValueError("tune stage2: --budget is required (1, 4 or 16)")
+    if args.action == "check":
+        return _check(args)
+    stage = 1 if (args.action == "stage1" or (args.action in ("report", "preset") and not args.budget)) else 2
+    setup = _setup(args, stage)
+    if args.action in ("stage1", "stage2"):
+        study = T.optimize(setup, args.trials, storage=args.storage, sampler=args.sampler, workers=args.workers,
+                           threads=args.threads or 1, progress=warn)
+        best = T.incumbent(study)
+        warn(f"{study.study_name}: best trial {best['number']}: aa-SW2 {best['value']:.4f} "
+             f"(error/floor {best.get('ratio', float('nan')):.2f}); settings {best['settings']}")
+        if args.report:
+            _report(setup, args)
+        return 0
+    if args.action == "report":
+        _report(setup, args)
+        return 0
+    if args.action == "preset":
+        if _preset_current(setup, args):
+            warn(f"{args.filter}'s preset entry is up to date with its study; nothing to do")
+            return 0
+        expected = None
+        if stage == 1:     # level 0: the spin-up frozen; score its full cycle on the tuning seeds
+            expected = _level0_expected(setup, args)
+        path = T.write_preset(setup, args.storage, name=args.name, out_dir=Path(args.out) if args.out else None,
+                              expected=expected)
+        warn(f"wrote {args.filter}'s entry of {path}")
+        return 0
+    raise ValueError(f"tune: unknown action {args.action!r}")
+
+
+def _preset_current(setup, args) -> bool:
+    """True if the preset already holds this study's incumbent (same study, trial and trial count)."""
+    from .experiment import tune as T
+    from .presets import HERE
+
+    level = setup.budget if setup.stage == 2 else 0
+    path = Path(args.out or HERE) / f"{args.name or f'{setup.model}-N{setup.n_particles}-L{level}'}.json"
+    if not path.exists():
+        return False
+    entry = json.loads(path.read_text()).get("filters", {}).get(setup.filter)
+    if not entry:
+        return False
+    study = T.open_study(setup, args.storage, create=False)
+    finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+    src = entry.get("source", {})
+    return (src.get("study") == study.study_name and src.get("trials") == len(finished)
+            and src.get("trial") == T.incumbent(study)["number"])
+
+
+def _level0_expected(setup, args) -> dict:
+    import dataclasses
+
+    from .experiment import tune as T
+
+    params = T.stage1_incumbent(setup, args.storage)
+    full = dataclasses.replace(setup, stage1_steps=setup.n_steps, base={**params, "online_iters": 0}, space={})
+    out = T.Scorer(full).score({})
+    return {k: out[k] for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
+
+
+def _report(setup, args) -> None:
+    from ._console import plain_table as table, warn
+    from .experiment import tune as T
+
+    rows, paths = T.report(setup, args.storage, out_dir=Path(args.out or "tuning/plots"))
+    table(rows, f"tune report: {T.study_name(setup)}")
+    for p in paths:
+        warn(f"wrote {p}")
+
+
+def _check(args) -> int:
+    """Default against preset at one level on fresh seeds (spin-ups shared across levels)."""
+    from ._console import plain_table as table, warn
+    from ._torch import set_threads
+    from .experiment.tune import compare_preset
+
+    set_threads(args.threads or 1)
+    if not args.preset:
+        raise ValueError("tune check: --preset NAME (or a list NAME,NAME) is required")
+    rows = compare_preset(args.filter, args.preset.split(","), seeds=args.seeds, model=args.model,
+                          model_params={"dim": args.dim}, n_particles=args.N, n_steps=args.steps,
+                          device=args.device, progress=warn)
+    table(rows, f"tune check: {args.filter}, default vs preset on seeds {args.seeds}")
+    if args.json:
+        path = Path(args.json)
+        old = json.loads(path.read_text()) if path.exists() else []
+        keep = [r for r in old if r.get("filter") != args.filter or r.get("preset") not in {x["preset"] for x in rows}]
+        path.write_text(json.dumps(keep + rows, indent=1, default=str))
+        warn(f"wrote {path}")
+    return 0
+
+
+def cmd_presets(args) -> int:
+    from ._console import plain_table as table
+    from .presets import list_presets
+
+    rows = []
+    for name, filters in list_presets().items():
+        for fname, entry in filters.items():
+            exp, src = entry.get("expected", {}), entry.get("source", {})
+            rows.append({"preset": name, "filter": fname, "aa-SW2": exp.get("score"), "error/floor": exp.get("ratio"),
+                         "paper e/f": exp.get("paper_ratio"), "online s/step": exp.get("online_seconds"),
+                         "trials": src.get("trials"), "date": src.get("date")})
+    if not rows:
+        print("no presets shipped yet (genfilter tune ... then genfilter tune preset)")
+        return 0
+    table(rows, "shipped presets (expected scores on their tuning seeds)")
+    return 0
+
+
+def add_parsers(sub, at_least) -> None:
+    from .experiment.tune import DEFAULT_STORAGE, SAMPLERS
+
+    p = sub.add_parser("tune", help="two-stage Bayesian-optimisation tuning (Optuna) and presets")
+    p.add_argument("action", nargs="?", choices=("stage1", "stage2", "report", "preset", "check"))
+    p.add_argument("--show-space", metavar="FILTER", default=None, help="print FILTER's search spaces and exit")
+    p.add_argument("--filter", default=None)
+    p.add_argument("--budget", type=at_least(1, "budget"), default=None, help="stage 2: the level (1, 4, 16)")
+    p.add_argument("--model", default="quadratic")
+    p.add_argument("--dim", type=at_least(1, "dim"), default=10)
+    p.add_argument("-N", type=at_least(2, "N"), default=10_000)
+    p.add_argument("--steps", type=at_least(1, "steps"), default=20, help="the full cycle (stage 2, level 0)")
+    p.add_argument("--stage1-steps", type=at_least(1, "stage1-steps"), default=1,
+                   help="analysis steps scored in stage 1")
+    p.add_argument("--seeds", type=_seeds, default=(1000, 1001), help="tuning seeds, e.g. 1000,1001 or 2000-2003")
+    p.add_argument("--trials", type=at_least(1, "trials"), default=12, help="finished trials the study should hold")
+    p.add_argument("--sampler", default="gp", choices=SAMPLERS, help="gp (GPSampler, default), tpe or random")
+    p.add_argument("--storage", default=DEFAULT_STORAGE, help="Optuna RDB URL (sqlite:///F.db, postgresql://...)")
+    p.add_argument("--space", action="append", metavar="NAME=KIND:LO:HI",
+                   help="override a dimension (log:1e-4:1e-2, int:1:4, choice:a,b) or NAME=off; repeatable")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="fix a setting under the search")
+    p.add_argument("--workers", type=at_least(1, "workers"), default=1, help="tuning processes on this machine")
+    p.add_argument("--threads", type=at_least(1, "threads"), default=None, help="PyTorch threads per process")
+    p.add_argument("--reference-size", type=at_least(2, "reference-size"), default=None)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--report", action="store_true", help="after tuning, print the best trials and write plots")
+    p.add_argument("--name", default=None, help="preset: its name (default MODEL-NN-LLEVEL)")
+    p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
+    p.add_argument("--json", default=None, help="check: add the rows to this JSON file")
+    p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file")
+    p.set_defaults(func=cmd_tune)
+    p = sub.add_parser("presets", help="the shipped presets with their expected scores")
+    p.set_defaults(func=cmd_presets)

@@ -1,0 +1,504 @@
+"""The paper's two-stage tuning (§IV-A, DESIGN §8) on Optuna, and the presets it writes.
+
+Stage 1 searches the spin-up (architecture and training, the filter's ``search_space["stage1"]``)
+and scores a trial by the mean aa-SW2 of the first ``stage1_steps`` analysis steps, averaged over
+fixed seeds: every trial sees the same truths and references (common random numbers). Stage 2
+fixes the stage-1 incumbent and searches the online optimiser (``search_space["stage2"]``) at one
+budget level, scoring the full cycle; each trial is warm-started from its seed's own stage-1 spin-up
+(:func:`genfilter.filters.learned.reuse_spinups`: trained once per seed and process, restored
+bit-identically), so a stage-2 trial costs only its online steps and its score is exactly what a
+plain run of the resulting preset gives for that seed.
+
+Studies live in any Optuna RDB storage (a SQLite file by default), so several ``genfilter tune``
+processes, on one machine or many, share a study, and a stopped study resumes: trials already
+finished are kept, trials of a killed process are failed by the heartbeat and not counted.
+The first trial of every study is the filter's defaults, so an incumbent is never worse than the
+defaults on the tuning seeds. A trial that raises (divergence, non-finite loss, failed
+inversion, invalid combination) is stored as failed with its reason.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import math
+import multiprocessing as mp
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import GenfilterError
+from ..params import Dim
+
+__all__ = ["TuneSetup", "search_space", "study_name", "open_study", "optimize", "incumbent", "write_preset",
+           "report", "DEFAULT_STORAGE", "SAMPLERS"]
+
+DEFAULT_STORAGE = "sqlite:///tuning/studies.db"
+SAMPLERS = ("gp", "tpe", "random")
+CAUGHT = (GenfilterError, ValueError, FloatingPointError)   # a trial that raises these is failed, not fatal
+
+
+def search_space(name: str, stage: int, overrides: dict[str, str] | None = None) -> dict[str, Dim]:
+    """The search space of filter ``name`` at ``stage`` (1 or 2), with ``overrides`` (name ->
+    ``"log:1e-4:1e-2"``, ... or ``"off"`` to drop a dimension) applied and checked."""
+    from .. import filters
+
+    cls = filters.get_class(name)
+    space = dict(getattr(cls, "search_space", {}).get(f"stage{stage}", {}))
+    if not space and not overrides:
+        raise ValueError(f"filter {name!r} has no stage-{stage} search space (only learned filters are tuned)")
+    fields = {f.name for f in dataclasses.fields(cls.Params)}
+    for key, text in (overrides or {}).items():
+        if key not in fields:
+            raise ValueError(f"search-space override {key!r}: filter {name!r} has no such parameter; "
+                             f"known: {', '.join(sorted(fields))}")
+        if text == "off":
+            space.pop(key, None)
+        else:
+            space[key] = Dim.parse(text)
+    for key, dim in space.items():        # each bound must itself be a valid setting
+        for probe in (dim.choices if dim.kind == "choice" else (dim.lo, dim.hi)):
+            value = int(probe) if dim.kind in ("int", "int-log") else probe
+            try:
+                cls.Params.from_overrides({key: value})
+            except ValueError as exc:
+                if "is invalid" in str(exc) and repr(key) in str(exc):
+                    raise ValueError(f"search space of {name!r}: {key} = {dim.describe()} leaves the "
+                                     f"parameter's allowed range ({exc})") from None
+    return space
+
+
+@dataclass(frozen=True)
+class TuneSetup:
+    """What one study tunes and how trials are scored."""
+
+    filter: str
+    stage: int = 1
+    budget: int | None = None           # stage 2: the level (online_iters = level x the filter's per-level count)
+    model: str = "quadratic"
+    model_params: dict = field(default_factory=lambda: {"dim": 10})
+    n_particles: int = 10_000
+    n_steps: int = 20                   # stage 2: the full cycle
+    stage1_steps: int = 1               # stage 1: first analysis step(s)
+    seeds: tuple[int, ...] = (1000, 1001)
+    base: dict = field(default_factory=dict)      # fixed settings under the searched ones
+    space: dict = field(default_factory=dict)     # search-space overrides (name -> text)
+    reference_size: int | None = None
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.stage not in (1, 2):
+            raise ValueError(f"stage must be 1 or 2, got {self.stage!r}")
+        if self.stage == 2 and self.budget is None:
+            raise ValueError("stage 2 tunes one budget level: give budget (1, 4 or 16)")
+        if self.stage == 2 and self.budget == 0:
+            raise ValueError("budget level 0 has no online training to tune: its preset is the stage-1 incumbent")
+        if not self.seeds:
+            raise ValueError("give at least one tuning seed")
+
+    @property
+    def steps(self) -> int:
+        return self.stage1_steps if self.stage == 1 else self.n_steps
+
+    def dims(self) -> dict[str, Dim]:
+        return search_space(self.filter, self.stage, self.space)
+
+
+def study_name(setup: TuneSetup) -> str:
+    """``fmf/quadratic-dim10-N10000/stage1`` or ``.../stage2-L4``: filter, problem, stage."""
+    problem = "-".join([setup.model] + [f"{k}{v}" for k, v in sorted(setup.model_params.items())]
+                       + [f"N{setup.n_particles}"])
+    stage = "stage1" if setup.stage == 1 else f"stage2-L{setup.budget}"
+    return f"{setup.filter}/{problem}/{stage}"
+
+
+def _quiet() -> None:
+    """Optuna's heartbeat and matplotlib plots are marked experimental; say so once, in the docs."""
+    import warnings
+
+    import optuna
+
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    optuna.logging.set_verbosity(optuna.logging.ERROR)   # failed trials are reported by reason, not traceback
+
+
+def _storage(url: str):
+    import optuna
+
+    _quiet()
+    if "://" not in url:
+        raise ValueError(f"storage must be an Optuna RDB URL such as sqlite:///tuning/studies.db or "
+                         f"postgresql://user@host/db, got {url!r}")
+    if url.startswith("sqlite:///"):
+        Path(url[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return optuna.storages.RDBStorage(url, heartbeat_interval=60, grace_period=300,
+                                          engine_kwargs={"connect_args": {"timeout": 60}} if url.startswith("sqlite")
+                                          else None)
+    except Exception as exc:  # noqa: BLE001 - a bad URL or a missing driver: one line
+        raise ValueError(f"cannot open tuning storage {url!r}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+
+
+def _sampler(kind: str, seed: int, n_startup: int):
+    import optuna
+
+    if kind == "gp":
+        return optuna.samplers.GPSampler(seed=seed, n_startup_trials=n_startup, warn_independent_sampling=False)
+    if kind == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=n_startup)
+    if kind == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {kind!r}")
+
+
+def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str = "gp", n_startup: int = 4,
+               create: bool = True):
+    """The study of ``setup`` in ``storage`` (created on first use, with the defaults enqueued)."""
+    import optuna
+
+    store = _storage(storage)
+    name = study_name(setup)
+    if not create:
+        try:
+            return optuna.load_study(study_name=name, storage=store)
+        except KeyError:
+            raise ValueError(f"no study {name!r} in {storage}; run the tuning first") from None
+    study = optuna.create_study(study_name=name, storage=store, direction="minimize", load_if_exists=True,
+                                sampler=_sampler(sampler, seed=zlib.crc32(name.encode()), n_startup=n_startup))
+    if not study.trials:
+        study.set_user_attr("setup", _plain(dataclasses.asdict(setup)))
+        study.set_user_attr("space", {k: d.as_dict() for k, d in setup.dims().items()})
+        study.enqueue_trial(_defaults_in_space(setup), user_attrs={"defaults": True}, skip_if_exists=True)
+    return study
+
+
+def _defaults_in_space(setup: TuneSetup) -> dict[str, Any]:
+    """The filter's defaults (under ``base``), clipped into the space: the first trial of a study."""
+    from .. import filters
+
+    params = filters.get_class(setup.filter).Params.from_overrides(setup.base).as_dict()
+    out = {}
+    for key, dim in setup.dims().items():
+        v = params[key]
+        if key == "online_batch_size" and v == 0:     # 0 means "as the spin-up"
+            v = params["batch_size"]
+        if dim.kind == "choice":
+            out[key] = v if v in dim.choices else dim.choices[0]
+        else:
+            v = min(max(v, dim.lo), dim.hi)
+            out[key] = int(round(v)) if dim.kind in ("int", "int-log") else float(v)
+    return out
+
+
+# -- scoring ------------------------------------------------------------------------------------------
+class Scorer:
+    """Scores settings on the setup's seeds; holds the truths' references and (stage 2) the spin-ups."""
+
+    def __init__(self, setup: TuneSetup) -> None:
+        self.setup = setup
+        self.references: dict[int, Any] = {}
+        self.spinups: dict = {}
+
+    def _reference(self, model, seed: int):
+        if seed not in self.references:
+            from .. import reference as refmod
+            from .run import simulate_observations
+
+            _, obs = simulate_observations(model, self.setup.steps, seed)
+            self.references[seed] = refmod.compute(model, obs, size=self.setup.reference_size, seed=seed)
+        return self.references[seed]
+
+    def make(self, settings: dict[str, Any]):
+        from .. import filters, models
+
+        s = self.setup
+        model = models.make(s.model, **s.model_params)
+        kw = {**s.base, **settings}
+        if s.budget is not None:
+            kw.pop("online_iters", None)
+            kw["budget"] = s.budget
+        return model, (lambda seed: filters.make(s.filter, device=s.device, seed=seed, **kw))
+
+    def score(self, settings: dict[str, Any], report: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+        """Mean aa-SW2 over the seeds (and per seed, paper protocol, error/floor, timings)."""
+        from ..filters.learned import reuse_spinups
+        from .run import run
+
+        s = self.setup
+        model, build = self.make(settings)
+        rows = []
+        for k, seed in enumerate(s.seeds):
+            flt = build(seed)
+            with reuse_spinups(self.spinups):
+                res = run(model, flt, n_particles=s.n_particles, n_steps=s.steps, seed=seed,
+                          reference=self._reference(model, seed), keep_particles=False)
+            rows.append(res.summary())
+            if report:
+                report(k, rows[-1]["error"])
+        mean = lambda key: float(np.mean([r[key] for r in rows]))  # noqa: E731
+        return {"score": mean("error"), "ratio": mean("ratio"), "paper_error": mean("paper_error"),
+                "paper_ratio": mean("paper_ratio"), "online_seconds": mean("online_seconds"),
+                "spinup_seconds": mean("spinup_seconds"), "per_seed": [r["error"] for r in rows],
+                "params": _plain(build(0).params.as_dict())}
+
+
+def _objective(setup: TuneSetup, scorer: Scorer):
+    import optuna
+
+    dims = setup.dims()
+
+    def objective(trial: "optuna.Trial") -> float:
+        settings = {k: d.suggest(trial, k) for k, d in dims.items()}
+        t0 = time.perf_counter()
+        try:
+            out = scorer.score(settings)
+        except CAUGHT as exc:
+            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            trial.set_user_attr("failed", reason)
+            raise
+        for key, value in out.items():
+            trial.set_user_attr(key, value)
+        trial.set_user_attr("wall_seconds", time.perf_counter() - t0)
+        return out["score"]
+
+    return objective
+
+
+def _remaining(study, n_trials: int) -> int:
+    from optuna.trial import TrialState
+
+    def counted(t) -> bool:   # a failure of the settings counts; an interrupted or killed trial does not
+        return t.state in (TrialState.COMPLETE, TrialState.PRUNED) or (
+            t.state == TrialState.FAIL and "failed" in t.user_attrs)
+
+    return max(0, n_trials - sum(counted(t) for t in study.get_trials(deepcopy=False)))
+
+
+def _worker(setup: TuneSetup, storage: str, sampler: str, n_trials: int, threads: int) -> None:
+    from .._torch import set_threads
+
+    set_threads(threads)
+    study = open_study(setup, storage, sampler=sampler)
+    scorer = Scorer(setup)
+    objective = _objective(setup, scorer)
+    while _remaining(study, n_trials) > 0:
+        study.optimize(objective, n_trials=1, catch=CAUGHT)
+
+
+def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE, sampler: str = "gp",
+             workers: int = 1, threads: int = 1, progress: Callable[[str], None] | None = None):
+    """Run ``setup``'s study until it holds ``n_trials`` finished trials (resuming a stopped one).
+
+    ``workers`` > 1 runs that many processes on the shared storage. Returns the study.
+    """
+
+    study = open_study(setup, storage, sampler=sampler)
+    _fail_stale(study)
+    todo = _remaining(study, n_trials)
+    if progress:
+        progress(f"{study.study_name}: {n_trials - todo} of {n_trials} trials done, {todo} to run")
+    if todo == 0:
+        return study
+    seen = {t.number for t in study.get_trials(deepcopy=False) if t.state.is_finished()}
+    start = time.perf_counter()
+    if workers <= 1:
+        objective = _objective(setup, Scorer(setup))
+        from .._torch import set_threads
+
+        set_threads(threads)
+        while _remaining(study, n_trials) > 0:
+            study.optimize(objective, n_trials=1, catch=CAUGHT)
+            _announce(study, seen, progress, n_trials, start)
+        return study
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_worker, args=(setup, storage, sampler, n_trials, threads)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    try:
+        while any(p.is_alive() for p in procs):
+            time.sleep(2.0)
+            _announce(study, seen, progress, n_trials, start)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join()
+    _announce(study, seen, progress, n_trials, start)
+    bad = [p.exitcode for p in procs if p.exitcode not in (0, None)]
+    if bad and _remaining(study, n_trials) > 0:
+        raise RuntimeError(f"tuning worker(s) exited with code(s) {bad}")
+    return study
+
+
+def _announce(study, seen: set, progress, n_trials: int, start: float) -> None:
+    if not progress:
+        return
+    trials = study.get_trials(deepcopy=False)
+    finished = [t for t in trials if t.state.is_finished()]
+    for t in finished:
+        if t.number in seen:
+            continue
+        seen.add(t.number)
+        best = _best_value(study)
+        if t.values:
+            what = f"aa-SW2 {t.value:.4f} (error/floor {t.user_attrs.get('ratio', float('nan')):.2f})"
+        else:
+            what = f"{t.state.name.lower()}: {t.user_attrs.get('failed', t.system_attrs.get('fail_reason', ''))}"
+        done = len(finished)
+        eta = (time.perf_counter() - start) / max(1, len(seen & {x.number for x in finished})) * max(0, n_trials - done)
+        progress(f"trial {t.number} {what}; best {best:.4f}; {done}/{n_trials} done, ETA {eta / 60:.1f} min")
+
+
+def _best_value(study) -> float:
+    try:
+        return float(study.best_value)
+    except ValueError:
+        return float("nan")
+
+
+def _fail_stale(study) -> None:
+    """Trials left RUNNING by a process that died are failed once their heartbeat is stale."""
+    import optuna
+
+    try:
+        optuna.storages.fail_stale_trials(study)
+    except Exception:  # noqa: BLE001 - storages without heartbeat support
+        pass
+
+
+# -- results ------------------------------------------------------------------------------------------
+def incumbent(study) -> dict[str, Any]:
+    """The best finished trial: its settings, scores and resolved parameters."""
+    try:
+        best = study.best_trial
+    except ValueError:
+        raise ValueError(f"study {study.study_name!r} has no finished trial yet") from None
+    return {"number": best.number, "value": best.value, "settings": dict(best.params), **best.user_attrs}
+
+
+def stage1_incumbent(setup: TuneSetup, storage: str = DEFAULT_STORAGE) -> dict[str, Any]:
+    """Resolved parameters of the stage-1 incumbent of ``setup``'s filter and problem."""
+    s1 = dataclasses.replace(setup, stage=1, budget=None, base={})
+    return incumbent(open_study(s1, storage, create=False))["params"]
+
+
+def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str | None = None,
+                 out_dir: Path | None = None, expected: dict | None = None) -> Path:
+    """Write the incumbent of ``setup``'s study as the filter's entry of preset ``name``
+    (default ``{model}-N{N}-L{level}``) with its space, trials, seeds, score and date."""
+    from ..presets import HERE, write_preset_entry
+
+    study = open_study(setup, storage, create=False)
+    best = incumbent(study)
+    level = setup.budget if setup.stage == 2 else 0
+    name = name or f"{setup.model}-N{setup.n_particles}-L{level}"
+    path = Path(out_dir or HERE) / f"{name}.json"
+    params = dict(best["params"])
+    params.pop("online_iters", None) if setup.stage == 2 else params.update(online_iters=0)
+    finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+    exp = expected or {k: best.get(k) for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
+    source = {"study": study.study_name, "storage": storage, "trial": best["number"], "trials": len(finished),
+              "seeds": list(setup.seeds), "n_particles": setup.n_particles, "steps": setup.steps,
+              "model": setup.model, "model_params": setup.model_params, "budget": level,
+              "space": study.user_attrs.get("space", {}), "date": datetime.date.today().isoformat()}
+    write_preset_entry(path, setup.filter, params, {**exp, "seeds": list(setup.seeds)}, source)
+    return path
+
+
+def report(setup: TuneSetup, storage: str = DEFAULT_STORAGE, out_dir: Path | None = None,
+           top: int = 5) -> tuple[list[dict], list[Path]]:
+    """The ``top`` best trials and, in ``out_dir``, Optuna's history and importance plots (PNG)."""
+    from optuna.trial import TrialState
+
+    study = open_study(setup, storage, create=False)
+    done = sorted((t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE),
+                  key=lambda t: t.value)
+    rows = [{"trial": t.number, "score": t.value, "ratio": t.user_attrs.get("ratio"),
+             "online_seconds": t.user_attrs.get("online_seconds"), **t.params} for t in done[:top]]
+    failed = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.FAIL]
+    rows += [{"trial": t.number, "score": math.nan, "failed": t.user_attrs.get("failed", "")} for t in failed]
+    paths: list[Path] = []
+    if out_dir is not None and done:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from optuna.visualization import matplotlib as ovm
+
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stem = study.study_name.replace("/", "_")
+        plots = [("history", ovm.plot_optimization_history)]
+        if len(done) >= 3 and len(done[0].params) > 1:
+            plots.append(("importance", ovm.plot_param_importances))
+        for what, fn in plots:
+            try:
+                ax = fn(study)
+            except Exception:  # noqa: BLE001 - importance needs enough varied trials
+                continue
+            fig = ax.figure if hasattr(ax, "figure") else ax
+            fig.set_size_inches(7, 4)
+            fig.tight_layout()
+            p = out_dir / f"{stem}_{what}.png"
+            fig.savefig(p, dpi=120)
+            plt.close(fig)
+            paths.append(p)
+    return rows, paths
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
+                   n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu",
+                   progress: Callable[[str], None] | None = None) -> list[dict]:
+    """The filter's defaults against each preset (at the preset's level) on ``seeds``: mean aa-SW2,
+    error/floor (ours and the paper code's protocol) and online seconds per step. Spin-ups are
+    shared between levels (:func:`reuse_spinups`), so the defaults train once per seed."""
+    from .. import filters, models
+    from .. import reference as refmod
+    from ..filters.learned import reuse_spinups
+    from ..presets import read_preset
+    from .run import run, simulate_observations
+
+    mdl = models.make(model, **(model_params or {}))
+    refs = {s: refmod.compute(mdl, simulate_observations(mdl, n_steps, s)[1], seed=s) for s in seeds}
+    spinups: dict = {}
+    rows = []
+    for preset in presets:
+        entry = read_preset(preset).get("filters", {}).get(name)
+        if entry is None:
+            raise ValueError(f"preset {preset!r} has no entry for filter {name!r}")
+        level = int(entry.get("source", {}).get("budget", 0))
+        out: dict[str, list] = {"default": [], "preset": []}
+        for seed in seeds:
+            for which in ("default", "preset"):
+                flt = filters.make(name, device=device, seed=seed, budget=level,
+                                   preset=preset if which == "preset" else None)
+                with reuse_spinups(spinups):
+                    res = run(mdl, flt, n_particles=n_particles, n_steps=n_steps, seed=seed, reference=refs[seed],
+                              keep_particles=False)
+                out[which].append(res.summary())
+                if progress:
+                    progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {out[which][-1]['error']:.4f}")
+        row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds)}
+        for which, summaries in out.items():
+            for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
+                               ("paper_ratio", "paper e/f"), ("online_seconds", "online s")):
+                vals = np.array([s[key] for s in summaries], dtype=float)
+                row[f"{which} {short}"] = float(np.mean(vals))
+                if key == "error" and len(vals) > 1:
+                    row[f"{which} sem"] = float(vals.std(ddof=1) / np.sqrt(len(vals)))
+        rows.append(row)
+    return rows

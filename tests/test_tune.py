@@ -1,0 +1,183 @@
+"""The two-stage tuning (experiment/tune.py): Optuna studies on SQLite, resume, presets, spin-up reuse.
+
+Each test runs on a tiny quadratic problem (n = 2, N = 120, 2-3 steps, a few dozen iterations) so
+a study of 3 trials takes seconds; what it would catch is said in each test.
+"""
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("optuna")
+
+from genfilter import filters, models  # noqa: E402
+from genfilter.cli import main  # noqa: E402
+from genfilter.experiment import tune as T  # noqa: E402
+from genfilter.experiment.run import run  # noqa: E402
+from genfilter.filters.learned import reuse_spinups  # noqa: E402
+
+TINY = {"spinup_iters": 40, "width": 16, "depth": 1, "batch_size": 64, "steps": 3}
+
+
+def setup_of(tmp_path, stage=1, budget=None, base=None, **kw):
+    return T.TuneSetup(filter="fmf", stage=stage, budget=budget, model_params={"dim": 2}, n_particles=120,
+                       n_steps=3, seeds=(5, 6), base=dict(TINY if base is None else base),
+                       space={"spinup_iters": "off", "width": "int:8:16", "batch_size": "off", "steps": "off",
+                              "depth": "off"} if stage == 1 else {}, **kw)
+
+
+@pytest.fixture
+def storage(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path / "cache"))
+    return f"sqlite:///{tmp_path / 'studies.db'}"
+
+
+@pytest.mark.parametrize("name", ["otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf"])
+def test_every_learned_filter_declares_valid_search_spaces(name):
+    """Catches a space naming a parameter the filter lacks, or a range outside the parameter's
+    allowed values (a trial would then fail at make() instead of being searched)."""
+    fields = {p[0] for p in filters.get_class(name).Params.describe()}
+    for stage in (1, 2):
+        space = T.search_space(name, stage)
+        assert space and set(space) <= fields
+    assert {"online_lr", "online_batch_size"} <= set(T.search_space(name, 2))
+
+
+def test_bad_space_override_preset_and_storage_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(ValueError, match="no such parameter"):
+        T.search_space("fmf", 1, {"nope": "log:1:2"})
+    with pytest.raises(ValueError, match="cannot read search-space dimension"):
+        T.search_space("fmf", 1, {"lr": "log:abc"})
+    with pytest.raises(ValueError, match="leaves the parameter's allowed range"):
+        T.search_space("fmf", 1, {"lr": "log:1e-3:5"})
+    with pytest.raises(ValueError, match="unknown preset"):
+        filters.make("fmf", preset="no-such-preset")
+    with pytest.raises(ValueError, match="storage must be an Optuna RDB URL"):
+        T._storage("studies.db")
+    assert main(["tune", "stage1", "--filter", "fmf", "--storage", "nowhere", "--trials", "1"]) == 2
+    assert main(["tune", "stage1", "--filter", "fmf", "--space", "lr=log:0:1"]) == 2
+    assert main(["run", "--filter", "fmf", "--preset", "no-such-preset"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("genfilter: error:") for line in err)
+
+
+def test_spinup_reuse_is_bit_identical_to_training(storage):
+    """A stage-2 trial restores its seed's spin-up instead of training it again. Catches state that
+    the restore misses or that keeps the old online settings (SBF's bridge held its own copy of
+    the parameters): the warm-started run must equal a run trained from scratch, bit for bit."""
+    model = models.make("quadratic", dim=2)
+    for name, base in (("fmf", TINY), ("sbf", {"spinup_iters": 20, "width": 16, "depth": 1, "steps": 5,
+                                               "spinup_stages": 2, "online_iters": 8})):
+        fresh = run(model, filters.make(name, seed=3, online_lr=3e-3, online_batch_size=32, **base), 120,
+                    n_steps=3, seed=3, reference=False)
+        cache: dict = {}
+        with reuse_spinups(cache):
+            run(model, filters.make(name, seed=3, online_lr=1e-5, **base), 120, n_steps=3, seed=3,
+                reference=False)
+            assert len(cache) == 1
+            warm = run(model, filters.make(name, seed=3, online_lr=3e-3, online_batch_size=32, **base), 120,
+                       n_steps=3, seed=3, reference=False)
+        assert len(cache) == 1                                   # the second run trained no spin-up
+        np.testing.assert_array_equal(warm.particles, fresh.particles)
+        other = run(model, filters.make(name, seed=3, online_lr=1e-5, **base), 120, n_steps=3, seed=3,
+                    reference=False)
+        assert not np.array_equal(other.particles[-1], fresh.particles[-1])   # online settings do matter
+
+
+def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage, tmp_path, monkeypatch):
+    """Stage 1 then stage 2 on SQLite, interrupted and resumed, then a preset. Catches: a resumed study
+    repeating or losing trials, an interrupted trial counted as done, the defaults not being trial 0,
+    and a preset whose plain run does not give the score its trial was given."""
+    s1 = setup_of(tmp_path)
+    calls = {"n": 0}
+    real = T.Scorer.score
+
+    def interrupted(self, settings, report=None):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, settings, report)
+
+    monkeypatch.setattr(T.Scorer, "score", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        T.optimize(s1, 3, storage=storage, sampler="random")
+    monkeypatch.setattr(T.Scorer, "score", real)
+    study = T.open_study(s1, storage, create=False)
+    before = {t.number: t.value for t in study.trials if t.value is not None}
+    assert len(before) == 2
+    assert study.trials[0].user_attrs.get("defaults") and study.trials[0].params["width"] == 16
+    T.optimize(s1, 3, storage=storage, sampler="random")
+    study = T.open_study(s1, storage, create=False)
+    done = {t.number: t.value for t in study.trials if t.value is not None}
+    assert len(done) == 3 and all(done[k] == v for k, v in before.items())     # none repeated or lost
+    T.optimize(s1, 3, storage=storage, sampler="random")                        # nothing left to run
+    assert len(T.open_study(s1, storage, create=False).trials) == len(study.trials)
+
+    s2 = setup_of(tmp_path, stage=2, budget=1, base={**T.stage1_incumbent(s1, storage)})
+    T.optimize(s2, 3, storage=storage, sampler="gp")
+    best = T.incumbent(T.open_study(s2, storage, create=False))
+    path = T.write_preset(s2, storage, name="tiny-L1", out_dir=tmp_path)
+    entry = json.loads(path.read_text())["filters"]["fmf"]
+    assert entry["source"]["trials"] == 3 and entry["source"]["budget"] == 1 and entry["expected"]["score"] == best["value"]
+    assert entry["params"]["width"] == best["params"]["width"]
+    flt = filters.make("fmf", preset=str(path), seed=5, budget=1)
+    res = run(models.make("quadratic", dim=2), flt, 120, n_steps=3, seed=5)
+    assert float(np.mean(res.error)) == pytest.approx(best["per_seed"][0], rel=1e-9)
+    rows, plots = T.report(s2, storage, out_dir=tmp_path / "plots")
+    assert rows[0]["score"] == best["value"] and any(p.name.endswith("history.png") for p in plots)
+
+
+def test_a_diverging_trial_is_failed_with_its_reason(storage, tmp_path):
+    """Catches a diverged or non-finite trial being scored (as NaN or as a number) instead of failed."""
+    s1 = setup_of(tmp_path, base={**TINY, "divergence": 1e-3}, )
+    study = T.optimize(s1, 2, storage=storage, sampler="random")
+    failed = [t for t in study.trials if t.state.name == "FAIL"]
+    assert len(failed) == 2 and all("DivergenceError" in t.user_attrs["failed"] for t in failed)
+    with pytest.raises(ValueError, match="no finished trial"):
+        T.incumbent(study)
+
+
+def test_a_sweep_uses_each_levels_preset_for_the_filters_it_has(tmp_path):
+    """The budget sweep runs each level with that level's preset. Catches one preset used for every
+    level, or a filter without an entry being refused instead of running on its defaults."""
+    from genfilter.experiment.sweep import load_sweep
+    from genfilter.presets import write_preset_entry
+
+    for level, lr in ((0, 1e-3), (4, 2e-3)):
+        write_preset_entry(tmp_path / f"p-L{level}.json", "fmf", {"lr": lr}, {"score": 0.1}, "test")
+    toml = tmp_path / "b.toml"
+    toml.write_text(f'name = "b"\nmodel = "quadratic"\nmodel_params = {{ dim = 2 }}\naxis = "budget"\n'
+                    f'filters = ["fmf", "otf"]\n[profiles.quick]\nvalues = [0, 4]\nn_particles = 100\n'
+                    f'n_steps = 2\nseeds = 1\npreset = "{tmp_path}/p-L{{budget}}.json"\n')
+    specs = load_sweep(str(toml), "quick").specs()
+    got = {(s.filter, s.budget): s.preset for s in specs}
+    assert got[("fmf", 0)].endswith("p-L0.json") and got[("fmf", 4)].endswith("p-L4.json")
+    assert got[("otf", 0)] is None and got[("otf", 4)] is None
+    assert [s.build()[1].params.lr for s in specs if s.filter == "fmf"] == [1e-3, 2e-3]
+
+
+def test_cost_model_calibration_from_stored_records(tmp_path):
+    """The dry-run estimate corrected by stored runs: a per-run overhead from the EnKF/SIR runs and a
+    per-filter factor. Catches the factor being applied to the wrong filter or the overhead ignored."""
+    from genfilter.experiment.reproduce import _run_cost, calibration, estimate
+    from genfilter.experiment.spec import RunSpec
+    from genfilter.experiment.store import ResultStore
+
+    store = ResultStore(tmp_path)
+    fmf = RunSpec(model="quadratic", filter="fmf", n_particles=1000, n_steps=10, model_params={"dim": 10})
+    enkf = RunSpec(model="quadratic", filter="enkf", n_particles=1000, n_steps=10, model_params={"dim": 10})
+    for spec, wall in ((enkf, 2.0), (fmf, 2.0 + 3 * _run_cost(fmf))):
+        cfg = spec.config()
+        store.write({"status": "ok", "hash": spec.key(), "config": cfg, "spec": __import__("dataclasses").asdict(spec),
+                   "filter": spec.filter, "wall_seconds": wall, "summary": {}})
+    cal = calibration(tmp_path)
+    assert cal["overhead"] == 2.0 and cal["factors"] == {"fmf": pytest.approx(3.0)}
+    plain = estimate("quick", filters=["fmf"])
+    fixed = estimate("quick", filters=["fmf"], calibrated=cal)
+    from genfilter.experiment.reproduce import plan
+
+    specs = plan("quick", filters=["fmf"])[1]
+    extra = sum(2.0 + 2 * _run_cost(s) for s in specs) / 3600     # overhead + (3 - 1) x the estimate, per run
+    assert fixed["core_hours"] - plain["core_hours"] == pytest.approx(extra)
+    with pytest.raises(ValueError, match="no finished run records"):
+        calibration(tmp_path / "empty")
