@@ -86,7 +86,8 @@ def test_spinup_reuse_is_bit_identical_to_training(storage):
 
 def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage, tmp_path, monkeypatch):
     """Stage 1 then stage 2 on SQLite, interrupted and resumed, then a preset. Catches: a resumed study
-    repeating or losing trials, an interrupted trial counted as done, the defaults not being trial 0,
+    repeating or losing trials or redrawing the same points, an interrupted trial counted as done,
+    the defaults not being trial 0,
     and a preset whose plain run does not give the score its trial was given."""
     s1 = setup_of(tmp_path)
     calls = {"n": 0}
@@ -110,6 +111,8 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
     study = T.open_study(s1, storage, create=False)
     done = {t.number: t.value for t in study.trials if t.value is not None}
     assert len(done) == 3 and all(done[k] == v for k, v in before.items())     # none repeated or lost
+    drawn = [tuple(sorted(t.params.items())) for t in study.trials if t.value is not None]
+    assert len(set(drawn)) == len(drawn)      # the resumed sampler does not redraw an earlier point
     T.optimize(s1, 3, storage=storage, sampler="random")                        # nothing left to run
     assert len(T.open_study(s1, storage, create=False).trials) == len(study.trials)
 

@@ -155,8 +155,11 @@ def _sampler(kind: str, seed: int, n_startup: int):
 
 
 def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str = "gp", n_startup: int = 4,
-               create: bool = True):
-    """The study of ``setup`` in ``storage`` (created on first use, with the defaults enqueued)."""
+               create: bool = True, worker: int = 0):
+    """The study of ``setup`` in ``storage`` (created on first use, with the defaults enqueued).
+
+    The sampler's seed is the study's name, the number of trials it already holds and ``worker``:
+    a resumed study or a second worker never repeats the random start-up points of another."""
     import optuna
 
     store = _storage(storage)
@@ -166,9 +169,11 @@ def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str
             return optuna.load_study(study_name=name, storage=store)
         except KeyError:
             raise ValueError(f"no study {name!r} in {storage}; run the tuning first") from None
-    study = optuna.create_study(study_name=name, storage=store, direction="minimize", load_if_exists=True,
-                                sampler=_sampler(sampler, seed=zlib.crc32(name.encode()), n_startup=n_startup))
-    if not study.trials:
+    study = optuna.create_study(study_name=name, storage=store, direction="minimize", load_if_exists=True)
+    held = len(study.get_trials(deepcopy=False))
+    study.sampler = _sampler(sampler, seed=(zlib.crc32(name.encode()) + 7919 * held + 104729 * worker) % 2**32,
+                             n_startup=n_startup)
+    if not held:
         study.set_user_attr("setup", _plain(dataclasses.asdict(setup)))
         study.set_user_attr("space", {k: d.as_dict() for k, d in setup.dims().items()})
         study.enqueue_trial(_defaults_in_space(setup), user_attrs={"defaults": True}, skip_if_exists=True)
@@ -267,24 +272,25 @@ def _objective(setup: TuneSetup, scorer: Scorer):
     return objective
 
 
-def _remaining(study, n_trials: int) -> int:
+def _remaining(study, n_trials: int, running: bool = False) -> int:
+    """Trials still to run; ``running`` also counts the trials other workers are running now."""
     from optuna.trial import TrialState
 
     def counted(t) -> bool:   # a failure of the settings counts; an interrupted or killed trial does not
         return t.state in (TrialState.COMPLETE, TrialState.PRUNED) or (
-            t.state == TrialState.FAIL and "failed" in t.user_attrs)
+            t.state == TrialState.FAIL and "failed" in t.user_attrs) or (running and t.state == TrialState.RUNNING)
 
     return max(0, n_trials - sum(counted(t) for t in study.get_trials(deepcopy=False)))
 
 
-def _worker(setup: TuneSetup, storage: str, sampler: str, n_trials: int, threads: int) -> None:
+def _worker(setup: TuneSetup, storage: str, sampler: str, n_trials: int, threads: int, worker: int) -> None:
     from .._torch import set_threads
 
     set_threads(threads)
-    study = open_study(setup, storage, sampler=sampler)
+    study = open_study(setup, storage, sampler=sampler, worker=worker)
     scorer = Scorer(setup)
     objective = _objective(setup, scorer)
-    while _remaining(study, n_trials) > 0:
+    while _remaining(study, n_trials, running=True) > 0:
         study.optimize(objective, n_trials=1, catch=CAUGHT)
 
 
@@ -314,7 +320,8 @@ def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE,
             _announce(study, seen, progress, n_trials, start)
         return study
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_worker, args=(setup, storage, sampler, n_trials, threads)) for _ in range(workers)]
+    procs = [ctx.Process(target=_worker, args=(setup, storage, sampler, n_trials, threads, k + 1))
+             for k in range(workers)]
     for p in procs:
         p.start()
     try:
