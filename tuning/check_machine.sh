@@ -10,5 +10,5 @@ LEVELS=${LEVELS:-0,1,4,16}
 for f in "$@"; do
   presets=$(echo "$LEVELS" | tr ',' '\n' | sed 's/^/quadratic-N10000-L/' | paste -sd,)
   $G tune check --filter "$f" -N 10000 --dim 10 --steps 20 --seeds "$CHECK_SEEDS" --threads 1 \
-     --preset "$presets" --json "$DIR/check-$f.json"
+     --preset "$presets" --json "$DIR/check-$f.json" --out "$DIR/check-runs"
 done

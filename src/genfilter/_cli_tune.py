@@ -165,8 +165,17 @@ def _check(args) -> int:
         raise ValueError("tune check: --preset NAME (or a list NAME,NAME) is required")
     rows = compare_preset(args.filter, args.preset.split(","), seeds=args.seeds, model=args.model,
                           model_params={"dim": args.dim}, n_particles=args.N, n_steps=args.steps,
-                          device=args.device, progress=warn)
-    table(rows, f"tune check: {args.filter}, default vs preset on seeds {args.seeds}")
+                          device=args.device, progress=warn,
+                          store_dir=Path(args.out) if args.out else None)
+    def pm(r, which):
+        sem = r.get(f"{which} sem")
+        return f"{r[f'{which} aa-SW2']:.4f}" + (f" ± {sem:.4f}" if sem is not None else "")
+
+    table([{"level": r["level"], "default aa-SW2": pm(r, "default"), "preset aa-SW2": pm(r, "preset"),
+            "default e/f": r["default e/f"], "preset e/f": r["preset e/f"],
+            "paper e/f (d/p)": f"{r['default paper e/f']:.2f} / {r['preset paper e/f']:.2f}",
+            "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}"} for r in rows],
+          f"tune check: {args.filter}, defaults (d) vs preset (p), N = {args.N}, seeds {args.seeds}")
     if args.json:
         path = Path(args.json)
         old = json.loads(path.read_text()) if path.exists() else []
@@ -223,7 +232,8 @@ def add_parsers(sub, at_least) -> None:
     p.add_argument("--name", default=None, help="preset: its name (default MODEL-NN-LLEVEL)")
     p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
     p.add_argument("--json", default=None, help="check: add the rows to this JSON file")
-    p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file")
+    p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file; check: "
+                                               "store the runs here (a rerun skips them)")
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("presets", help="the shipped presets with their expected scores")
     p.set_defaults(func=cmd_presets)

@@ -468,19 +468,23 @@ def _plain(obj):
 
 
 def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
-                   n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu",
+                   n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu", store_dir: Path | None = None,
                    progress: Callable[[str], None] | None = None) -> list[dict]:
     """The filter's defaults against each preset (at the preset's level) on ``seeds``: mean aa-SW2,
     error/floor (ours and the paper code's protocol) and online seconds per step. Spin-ups are
-    shared between levels (:func:`reuse_spinups`), so the defaults train once per seed."""
-    from .. import filters, models
+    shared between levels (:func:`reuse_spinups`), so the defaults train once per seed. With
+    ``store_dir`` every run is a record there as it finishes, and a rerun skips the stored ones."""
+    from .. import models
     from .. import reference as refmod
     from ..filters.learned import reuse_spinups
     from ..presets import read_preset
-    from .run import run, simulate_observations
+    from .run import simulate_observations
+    from .spec import RunSpec, execute
+    from .store import ResultStore
 
+    store = ResultStore(Path(store_dir)) if store_dir is not None else None
     mdl = models.make(model, **(model_params or {}))
-    refs = {s: refmod.compute(mdl, simulate_observations(mdl, n_steps, s)[1], seed=s) for s in seeds}
+    refs: dict[int, Any] = {}
     spinups: dict = {}
     rows = []
     for preset in presets:
@@ -491,14 +495,22 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
         out: dict[str, list] = {"default": [], "preset": []}
         for seed in seeds:
             for which in ("default", "preset"):
-                flt = filters.make(name, device=device, seed=seed, budget=level,
-                                   preset=preset if which == "preset" else None)
-                with reuse_spinups(spinups):
-                    res = run(mdl, flt, n_particles=n_particles, n_steps=n_steps, seed=seed, reference=refs[seed],
-                              keep_particles=False)
-                out[which].append(res.summary())
+                spec = RunSpec(model=model, filter=name, n_particles=n_particles, n_steps=n_steps, seed=seed,
+                               model_params=dict(model_params or {}), budget=level, device=device,
+                               preset=preset if which == "preset" else None, tag=f"check:{preset}:{which}")
+                rec = store.get(spec.key()) if store is not None else None
+                if rec is None or rec.get("status") != "ok":
+                    if seed not in refs:
+                        refs[seed] = refmod.compute(mdl, simulate_observations(mdl, n_steps, seed)[1], seed=seed)
+                    with reuse_spinups(spinups):
+                        rec = execute(spec, reference=refs[seed])
+                    if rec["status"] != "ok":
+                        raise ValueError(f"{name} {which} at level {level}, seed {seed} failed: {rec['reason']}")
+                    if store is not None:
+                        store.write(rec)
+                out[which].append(rec["summary"])
                 if progress:
-                    progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {out[which][-1]['error']:.4f}")
+                    progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {rec['summary']['error']:.4f}")
         row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds)}
         for which, summaries in out.items():
             for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
