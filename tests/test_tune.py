@@ -128,6 +128,14 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
     assert float(np.mean(res.error)) == pytest.approx(best["per_seed"][0], rel=1e-9)
     rows, plots = T.report(s2, storage, out_dir=tmp_path / "plots")
     assert rows[0]["score"] == best["value"] and any(p.name.endswith("history.png") for p in plots)
+    # the check against the defaults reuses the runs it stored, and scores the preset as a plain run does
+    kw = dict(seeds=(5,), model_params={"dim": 2}, n_particles=120, n_steps=3, store_dir=tmp_path / "check")
+    (row,) = T.compare_preset("fmf", [str(path)], **kw)
+    assert row["level"] == 1 and row["preset aa-SW2"] == pytest.approx(best["per_seed"][0], rel=1e-9)
+    plain = run(models.make("quadratic", dim=2), filters.make("fmf", seed=5, budget=1), 120, n_steps=3, seed=5)
+    assert row["default aa-SW2"] == pytest.approx(float(np.mean(plain.error)), rel=1e-9)
+    assert len(list((tmp_path / "check" / "runs").glob("*.json"))) == 2
+    assert T.compare_preset("fmf", [str(path)], **kw) == [row]
 
 
 def test_a_diverging_trial_is_failed_with_its_reason(storage, tmp_path):

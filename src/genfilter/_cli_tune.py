@@ -181,8 +181,27 @@ def _check(args) -> int:
         old = json.loads(path.read_text()) if path.exists() else []
         keep = [r for r in old if r.get("filter") != args.filter or r.get("preset") not in {x["preset"] for x in rows}]
         path.write_text(json.dumps(keep + rows, indent=1, default=str))
-        warn(f"wrote {path}")
+        md = path.with_suffix(".md")
+        md.write_text(check_markdown(keep + rows))
+        warn(f"wrote {path} and {md}")
     return 0
+
+
+def check_markdown(rows: list[dict]) -> str:
+    """The check rows as a Markdown table: per filter and level, defaults against preset."""
+    head = ("| filter | level | seeds | aa-SW2 default | aa-SW2 preset | error/floor default | error/floor preset "
+            "| paper protocol default | paper protocol preset | online s/step default | online s/step preset |")
+    lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
+
+    def pm(r, w):
+        sem = r.get(f"{w} sem")
+        return f"{r[f'{w} aa-SW2']:.4f}" + (f" ± {sem:.4f}" if sem is not None else "")
+
+    for r in sorted(rows, key=lambda r: (r["filter"], r["level"])):
+        lines.append(f"| {r['filter']} | {r['level']} | {r['seeds']} | {pm(r, 'default')} | {pm(r, 'preset')} | "
+                     f"{r['default e/f']:.2f} | {r['preset e/f']:.2f} | {r['default paper aa-SW2']:.4f} | "
+                     f"{r['preset paper aa-SW2']:.4f} | {r['default online s']:.3g} | {r['preset online s']:.3g} |")
+    return "\n".join(lines) + "\n"
 
 
 def cmd_presets(args) -> int:
