@@ -96,4 +96,4 @@ def plain_table(rows: list[dict[str, Any]], title: str) -> None:
 
     for r in rows:
         t.add_row(*[fmt(r.get(c)) for c in cols])
-    Console(stderr=False).print(t)
+    Console(stderr=False, width=None if sys.stdout.isatty() else 220).print(t)   # a file gets every column

@@ -61,4 +61,9 @@ def write_preset_entry(path: str | Path, name: str, params: dict, expected: dict
 
 def list_presets() -> dict[str, dict[str, Any]]:
     """Every shipped preset: name -> its filters' entries."""
-    return {p.stem: json.loads(p.read_text()).get("filters", {}) for p in sorted(HERE.glob("*.json"))}
+    import re
+
+    def natural(p: Path) -> list:
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.stem)]
+
+    return {p.stem: json.loads(p.read_text()).get("filters", {}) for p in sorted(HERE.glob("*.json"), key=natural)}
