@@ -48,3 +48,17 @@ def check_int(value, what: str, *, lo: int | None = None, hi: int | None = None)
         rng = (f" >= {lo}" if hi is None else f" in [{lo}, {hi}]") if lo is not None else ""
         raise ValueError(f"{what} must be an integer{rng}, got {value!r}")
     return int(value)
+
+
+def first_partial_row(values: np.ndarray) -> tuple[int, int] | None:
+    """(row, column) of the first NaN in a row that is only partly NaN, or None.
+
+    A row of NaN is a time step without data; a partly missing row is an error wherever observations
+    are read (files, arrays, the run loop), each caller naming the place its own way.
+    """
+    nan = np.isnan(values)
+    partial = nan.any(axis=1) & ~nan.all(axis=1)
+    if not partial.any():
+        return None
+    i = int(np.argmax(partial))
+    return i, int(np.argmax(nan[i]))

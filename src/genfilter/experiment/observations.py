@@ -37,6 +37,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .._validate import first_partial_row
 from ..models import check_params
 from ..models.base import StateSpaceModel
 
@@ -389,11 +390,9 @@ def _read_csv(path: Path) -> ObservationSeries:
     series = ObservationSeries(values=values, names=[names[j] for j in cols], time=t, time_name=time_name,
                                source=str(path), lines=[line for line, _ in data],
                                header_line=head_line if is_header else None, columns=[j + 1 for j in cols])
-    nan = np.isnan(values)
-    partial = nan.any(axis=1) & ~nan.all(axis=1)
-    if partial.any():
-        i = int(np.argmax(partial))
-        jj = int(np.argmax(nan[i]))
+    bad = first_partial_row(values)
+    if bad is not None:
+        i, jj = bad
         _fail(path, f"line {data[i][0]}, column {cols[jj] + 1} ({names[cols[jj]]!r})",
               "missing while other components of the row are not; a step without data has every component "
               "empty or NaN (the model observes all of its components together)")
@@ -401,11 +400,9 @@ def _read_csv(path: Path) -> ObservationSeries:
 
 
 def _partial_rows(path, values: np.ndarray, names: list[str]) -> None:
-    nan = np.isnan(values)
-    partial = nan.any(axis=1) & ~nan.all(axis=1)
-    if partial.any():
-        i = int(np.argmax(partial))
-        j = int(np.argmax(nan[i]))
+    bad = first_partial_row(values)
+    if bad is not None:
+        i, j = bad
         _fail(path, f"row {i} (step {i + 1}), component {j} ({names[j]!r})",
               "NaN while other components of the row are not; a step without data is a row of NaN")
     if np.isinf(values).any():

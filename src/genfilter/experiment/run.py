@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .._validate import check_array, check_int
+from .._validate import check_array, check_int, first_partial_row
 from ..errors import DivergenceError
 from ..filters.base import Filter
 from ..metrics import aa_sw2, analysis_crossings, rmse, spread
@@ -86,9 +86,9 @@ def _observation_rows(observations, dim_y: int) -> tuple[np.ndarray, np.ndarray]
     if len(obs) < 1:
         raise ValueError("observations must have at least one row (time step)")
     nan = np.isnan(obs)
-    partial = nan.any(axis=1) & ~nan.all(axis=1)
-    if partial.any():
-        t = int(np.argmax(partial))
+    bad = first_partial_row(obs)
+    if bad is not None:
+        t = bad[0]
         raise ValueError(f"observation row {t} (step {t + 1}) is partly missing (NaN in some components); "
                          "a missing step is a row of NaN: this model does not declare how to observe a subset")
     if np.isinf(obs).any():
