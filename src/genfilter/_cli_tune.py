@@ -104,11 +104,9 @@ def cmd_tune(args) -> int:
         if _preset_current(setup, args):
             warn(f"{args.filter}'s preset entry is up to date with its study; nothing to do")
             return 0
-        expected = None
-        if stage == 1:     # level 0: the spin-up frozen; score its full cycle on the tuning seeds
-            expected = _level0_expected(setup, args)
-        path = T.write_preset(setup, args.storage, name=args.name, out_dir=Path(args.out) if args.out else None,
-                              expected=expected)
+        if stage == 1:     # level 0: the best of the top stage-1 trials over the full cycle, spin-up frozen
+            T.confirm_stage1(setup, args.storage, progress=warn)
+        path = T.write_preset(setup, args.storage, name=args.name, out_dir=Path(args.out) if args.out else None)
         warn(f"wrote {args.filter}'s entry of {path}")
         return 0
     raise ValueError(f"tune: unknown action {args.action!r}")
@@ -131,17 +129,6 @@ def _preset_current(setup, args) -> bool:
     src = entry.get("source", {})
     return (src.get("study") == study.study_name and src.get("trials") == len(finished)
             and src.get("trial") == T.incumbent(study)["number"])
-
-
-def _level0_expected(setup, args) -> dict:
-    import dataclasses
-
-    from .experiment import tune as T
-
-    params = T.stage1_incumbent(setup, args.storage)
-    full = dataclasses.replace(setup, stage1_steps=setup.n_steps, base={**params, "online_iters": 0}, space={})
-    out = T.Scorer(full).score({})
-    return {k: out[k] for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
 
 
 def _report(setup, args) -> None:

@@ -379,12 +379,62 @@ def _fail_stale(study) -> None:
 
 # -- results ------------------------------------------------------------------------------------------
 def incumbent(study) -> dict[str, Any]:
-    """The best finished trial: its settings, scores and resolved parameters."""
+    """The study's result: its confirmed trial (stage 1, :func:`confirm_stage1`) or else its best
+    finished trial, with settings, scores and resolved parameters."""
+    confirmed = study.user_attrs.get("confirmed")
+    if confirmed:
+        t = study.trials[confirmed["trial"]]
+        return {"number": t.number, "value": t.value, "settings": dict(t.params), **t.user_attrs,
+                "full_cycle": confirmed["expected"]}
     try:
         best = study.best_trial
     except ValueError:
         raise ValueError(f"study {study.study_name!r} has no finished trial yet") from None
     return {"number": best.number, "value": best.value, "settings": dict(best.params), **best.user_attrs}
+
+
+def confirm_stage1(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, top: int = 3,
+                   progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Score the ``top`` stage-1 trials over the full cycle with their spin-up frozen (budget level 0)
+    and keep the best that finishes as the stage-1 result: a spin-up chosen by its first analysis
+    can still diverge later when nothing refines it (seen for SIF-ODE and KRF at N = 10^4).
+    Stored in the study (``confirmed``), so it runs once per set of trials."""
+    from optuna.trial import TrialState
+
+    s1 = dataclasses.replace(setup, stage=1, budget=None)
+    study = open_study(s1, storage, create=False)
+    done = sorted((t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE),
+                  key=lambda t: t.value)
+    if not done:
+        raise ValueError(f"study {study.study_name!r} has no finished trial yet")
+    held = len(study.get_trials(deepcopy=False))
+    old = study.user_attrs.get("confirmed")
+    if old and old.get("trials_held") == held:
+        return old
+    tried, best = [], None
+    for t in done[:top]:
+        full = dataclasses.replace(s1, stage1_steps=s1.n_steps, base={**t.user_attrs["params"], "online_iters": 0},
+                                   space={})
+        try:
+            out = Scorer(full).score({})
+        except CAUGHT as exc:
+            reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            tried.append({"trial": t.number, "failed": reason})
+            if progress:
+                progress(f"stage-1 trial {t.number} frozen over {s1.n_steps} steps: {reason[:160]}")
+            continue
+        exp = {k: out[k] for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
+        tried.append({"trial": t.number, **exp})
+        if progress:
+            progress(f"stage-1 trial {t.number} frozen over {s1.n_steps} steps: aa-SW2 {exp['score']:.4f}")
+        if best is None or exp["score"] < best[1]["score"]:
+            best = (t.number, exp)
+    if best is None:
+        raise ValueError(f"{study.study_name}: none of the best {top} stage-1 trials finishes {s1.n_steps} steps "
+                         f"with its spin-up frozen ({tried})")
+    confirmed = {"trial": best[0], "expected": best[1], "tried": tried, "trials_held": held}
+    study.set_user_attr("confirmed", confirmed)
+    return confirmed
 
 
 def stage1_incumbent(setup: TuneSetup, storage: str = DEFAULT_STORAGE) -> dict[str, Any]:
@@ -407,7 +457,8 @@ def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str 
     params = dict(best["params"])
     params.pop("online_iters", None) if setup.stage == 2 else params.update(online_iters=0)
     finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
-    exp = expected or {k: best.get(k) for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
+    exp = expected or best.get("full_cycle") or {
+        k: best.get(k) for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
     source = {"study": study.study_name, "storage": storage, "trial": best["number"], "trials": len(finished),
               "seeds": list(setup.seeds), "n_particles": setup.n_particles, "steps": setup.steps,
               "model": setup.model, "model_params": setup.model_params, "budget": level,

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# One filter's tuning (called by run_machine.sh; stops at the first failing step).
+set -euo pipefail
+G=${GENFILTER:-.venv/bin/genfilter}
+DIR=tuning/quadratic-N10000
+TRIALS1=${TRIALS1:-5}              # stage 1 trials (the first is the defaults)
+SEEDS=${SEEDS:-1000,1001}          # tuning seeds (common random numbers for every trial)
+f=$1
+mkdir -p "$DIR/plots"
+S="sqlite:///$DIR/$f.db"
+# the CPU machine's caps on the most expensive dimensions (the declared spaces reach further)
+CAP=(--space width=int-log:32:128 --space batch_size=int-log:128:512)
+case $f in
+  krf) CAP+=(--space spinup_iters=int-log:500:2000) ;;
+  sbf) CAP+=(--space spinup_iters=int-log:100:400 --space steps=int:10:30) ;;
+  otf) CAP+=(--space spinup_iters=int-log:200:1000) ;;
+  *)   CAP+=(--space spinup_iters=int-log:1000:3000) ;;
+esac
+common=(--filter "$f" -N 10000 --dim 10 --steps 20 --seeds "$SEEDS" --storage "$S" --threads 1)
+$G tune stage1 "${common[@]}" --trials "$TRIALS1" "${CAP[@]}"
+$G tune preset "${common[@]}"       # level 0: the top 3 stage-1 trials frozen over the cycle; the best
+$G tune report "${common[@]}" --out "$DIR/plots" > "$DIR/report-$f.txt"
+for L in 1 4 16; do
+  t=3; if [[ $L != 1 || $f == krf || $f == sbf ]]; then t=2; fi   # stage 2 trials (first: the defaults)
+  ob=int-log:64:512; if [[ $f == sbf ]]; then ob=int-log:16:128; fi
+  $G tune stage2 "${common[@]}" --budget $L --trials "$t" --space online_batch_size=$ob
+  $G tune preset "${common[@]}" --budget $L
+  $G tune report "${common[@]}" --budget $L --out "$DIR/plots" >> "$DIR/report-$f.txt"
+done
