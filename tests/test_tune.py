@@ -116,6 +116,19 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
     T.optimize(s1, 3, storage=storage, sampler="random")                        # nothing left to run
     assert len(T.open_study(s1, storage, create=False).trials) == len(study.trials)
 
+    # level 0: the top stage-1 trials scored over the full cycle with the spin-up frozen; the best is kept
+    conf = T.confirm_stage1(s1, storage, top=2)
+    assert len(conf["tried"]) == 2 and conf["trial"] in {t["trial"] for t in conf["tried"]}
+    assert conf["expected"]["score"] == min(t["score"] for t in conf["tried"] if "score" in t)
+    assert T.incumbent(T.open_study(s1, storage, create=False))["number"] == conf["trial"]
+    l0 = json.loads(T.write_preset(s1, storage, name="tiny-L0", out_dir=tmp_path).read_text())["filters"]["fmf"]
+    assert l0["params"]["online_iters"] == 0 and l0["expected"]["score"] == conf["expected"]["score"]
+    res0 = run(models.make("quadratic", dim=2), filters.make("fmf", preset=str(tmp_path / "tiny-L0.json"), seed=5),
+               120, n_steps=3, seed=5)
+    res1 = run(models.make("quadratic", dim=2), filters.make("fmf", preset=str(tmp_path / "tiny-L0.json"), seed=6),
+               120, n_steps=3, seed=6)
+    assert (np.mean(res0.error) + np.mean(res1.error)) / 2 == pytest.approx(conf["expected"]["score"], rel=1e-9)
+
     s2 = setup_of(tmp_path, stage=2, budget=1, base={**T.stage1_incumbent(s1, storage)})
     T.optimize(s2, 3, storage=storage, sampler="gp")
     best = T.incumbent(T.open_study(s2, storage, create=False))
