@@ -395,9 +395,10 @@ def incumbent(study) -> dict[str, Any]:
 
 def confirm_stage1(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, top: int = 3,
                    progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Score the ``top`` stage-1 trials over the full cycle with their spin-up frozen (budget level 0)
-    and keep the best that finishes as the stage-1 result: a spin-up chosen by its first analysis
-    can still diverge later when nothing refines it (seen for SIF-ODE and KRF at N = 10^4).
+    """Score the ``top`` stage-1 trials, and the defaults' trial, over the full cycle with their spin-up
+    frozen (budget level 0) and keep the best that finishes as the stage-1 result: a spin-up chosen
+    by its first analysis can still diverge later when nothing refines it (seen for SIF-ODE and KRF
+    at N = 10^4), and the level-0 preset is then never worse than the defaults on the tuning seeds.
     Stored in the study (``confirmed``), so it runs once per set of trials."""
     from optuna.trial import TrialState
 
@@ -412,7 +413,8 @@ def confirm_stage1(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, top: int
     if old and old.get("trials_held") == held:
         return old
     tried, best = [], None
-    for t in done[:top]:
+    candidates = done[:top] + [t for t in done[top:] if t.user_attrs.get("defaults")]   # the defaults always
+    for t in candidates:
         full = dataclasses.replace(s1, stage1_steps=s1.n_steps, base={**t.user_attrs["params"], "online_iters": 0},
                                    space={})
         try:
