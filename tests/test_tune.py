@@ -118,7 +118,8 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
 
     # level 0: the top stage-1 trials scored over the full cycle with the spin-up frozen; the best is kept
     conf = T.confirm_stage1(s1, storage, top=2)
-    assert len(conf["tried"]) == 2 and conf["trial"] in {t["trial"] for t in conf["tried"]}
+    tried = {t["trial"] for t in conf["tried"]}
+    assert len(tried) in (2, 3) and 0 in tried and conf["trial"] in tried    # the top 2 and the defaults
     assert conf["expected"]["score"] == min(t["score"] for t in conf["tried"] if "score" in t)
     assert T.incumbent(T.open_study(s1, storage, create=False))["number"] == conf["trial"]
     l0 = json.loads(T.write_preset(s1, storage, name="tiny-L0", out_dir=tmp_path).read_text())["filters"]["fmf"]
