@@ -101,7 +101,7 @@ def cmd_tune(args) -> int:
         _report(setup, args)
         return 0
     if args.action == "preset":
-        if _preset_current(setup, args):
+        if not args.force and _preset_current(setup, args):
             warn(f"{args.filter}'s preset entry is up to date with its study; nothing to do")
             return 0
         if stage == 1:     # level 0: the best of the top stage-1 trials over the full cycle, spin-up frozen
@@ -236,6 +236,7 @@ def add_parsers(sub, at_least) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--report", action="store_true", help="after tuning, print the best trials and write plots")
     p.add_argument("--name", default=None, help="preset: its name (default MODEL-NN-LLEVEL)")
+    p.add_argument("--force", action="store_true", help="preset: rewrite the entry even if it is up to date")
     p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
     p.add_argument("--json", default=None, help="check: add the rows to this JSON file")
     p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file; check: "
