@@ -3,7 +3,7 @@
 set -euo pipefail
 G=${GENFILTER:-.venv/bin/genfilter}
 DIR=tuning/quadratic-N10000
-TRIALS1=${TRIALS1:-5}              # stage 1 trials (the first is the defaults)
+TRIALS1=${TRIALS1:-4}              # stage 1 trials (the first is the defaults)
 SEEDS=${SEEDS:-1000,1001}          # tuning seeds (common random numbers for every trial)
 f=$1
 mkdir -p "$DIR/plots"
@@ -21,7 +21,7 @@ $G tune stage1 "${common[@]}" --trials "$TRIALS1" "${CAP[@]}"
 $G tune preset "${common[@]}"       # level 0: the top 3 stage-1 trials frozen over the cycle; the best
 $G tune report "${common[@]}" --out "$DIR/plots" > "$DIR/report-$f.txt"
 for L in 1 4 16; do
-  t=3; if [[ $L != 1 || $f == krf || $f == sbf ]]; then t=2; fi   # stage 2 trials (first: the defaults)
+  t=${TRIALS2:-2}   # stage 2 trials per level (the first: the defaults)
   ob=int-log:64:512; if [[ $f == sbf ]]; then ob=int-log:16:128; fi
   $G tune stage2 "${common[@]}" --budget $L --trials "$t" --space online_batch_size=$ob
   $G tune preset "${common[@]}" --budget $L
