@@ -6,6 +6,11 @@ DIR=tuning/quadratic-N10000
 TRIALS1=${TRIALS1:-4}              # stage 1 trials (the first is the defaults)
 SEEDS=${SEEDS:-1000,1001}          # tuning seeds (common random numbers for every trial)
 f=$1
+TOP=3
+case $f in   # the slowest filters on this machine: fewer trials (the first stage-2 trial is the defaults)
+  sbf) TRIALS1=${TRIALS1_SBF:-3}; TOP=1 ;;
+  otf) TRIALS1=${TRIALS1_OTF:-3} ;;
+esac
 mkdir -p "$DIR/plots"
 S="sqlite:///$DIR/$f.db"
 # the CPU machine's caps on the most expensive dimensions (the declared spaces reach further)
@@ -18,10 +23,11 @@ case $f in
 esac
 common=(--filter "$f" -N 10000 --dim 10 --steps 20 --seeds "$SEEDS" --storage "$S" --threads 1)
 $G tune stage1 "${common[@]}" --trials "$TRIALS1" "${CAP[@]}"
-$G tune preset "${common[@]}"       # level 0: the top 3 stage-1 trials frozen over the cycle; the best
+$G tune preset "${common[@]}" --confirm-top $TOP      # level 0: the top 3 stage-1 trials frozen over the cycle; the best
 $G tune report "${common[@]}" --out "$DIR/plots" > "$DIR/report-$f.txt"
 for L in 1 4 16; do
   t=${TRIALS2:-2}   # stage 2 trials per level (the first: the defaults)
+  if [[ ($f == krf || $f == sbf) && $L != 1 ]]; then t=1; fi
   ob=int-log:64:512; if [[ $f == sbf ]]; then ob=int-log:16:128; fi
   $G tune stage2 "${common[@]}" --budget $L --trials "$t" --space online_batch_size=$ob
   $G tune preset "${common[@]}" --budget $L

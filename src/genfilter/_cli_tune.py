@@ -105,7 +105,7 @@ def cmd_tune(args) -> int:
             warn(f"{args.filter}'s preset entry is up to date with its study; nothing to do")
             return 0
         if stage == 1:     # level 0: the best of the top stage-1 trials over the full cycle, spin-up frozen
-            T.confirm_stage1(setup, args.storage, progress=warn)
+            T.confirm_stage1(setup, args.storage, top=args.confirm_top, progress=warn)
         path = T.write_preset(setup, args.storage, name=args.name, out_dir=Path(args.out) if args.out else None)
         warn(f"wrote {args.filter}'s entry of {path}")
         return 0
@@ -237,6 +237,9 @@ def add_parsers(sub, at_least) -> None:
     p.add_argument("--report", action="store_true", help="after tuning, print the best trials and write plots")
     p.add_argument("--name", default=None, help="preset: its name (default MODEL-NN-LLEVEL)")
     p.add_argument("--force", action="store_true", help="preset: rewrite the entry even if it is up to date")
+    p.add_argument("--confirm-top", type=at_least(1, "confirm-top"), default=3,
+                   help="preset, level 0: how many of the best stage-1 trials (and the defaults) to score over the "
+                        "full cycle with the spin-up frozen")
     p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
     p.add_argument("--json", default=None, help="check: add the rows to this JSON file")
     p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file; check: "
