@@ -9,7 +9,7 @@ f=$1
 TOP=3
 case $f in   # the slowest filters on this machine: fewer trials (the first stage-2 trial is the defaults)
   sbf) TRIALS1=${TRIALS1_SBF:-3}; TOP=1 ;;
-  otf) TRIALS1=${TRIALS1_OTF:-3} ;;
+  otf) TRIALS1=${TRIALS1_OTF:-3}; TOP=1 ;;
 esac
 mkdir -p "$DIR/plots"
 S="sqlite:///$DIR/$f.db"
