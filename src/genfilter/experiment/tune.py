@@ -32,6 +32,7 @@ import numpy as np
 
 from ..errors import GenfilterError
 from ..params import Dim
+from .observations import _jsonable   # JSON-ready copies of settings (study attributes)
 
 __all__ = ["TuneSetup", "search_space", "study_name", "open_study", "optimize", "incumbent", "write_preset",
            "report", "DEFAULT_STORAGE", "SAMPLERS"]
@@ -174,7 +175,7 @@ def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str
     study.sampler = _sampler(sampler, seed=(zlib.crc32(name.encode()) + 7919 * held + 104729 * worker) % 2**32,
                              n_startup=n_startup)
     if not held:
-        study.set_user_attr("setup", _plain(dataclasses.asdict(setup)))
+        study.set_user_attr("setup", _jsonable(dataclasses.asdict(setup)))
         study.set_user_attr("space", {k: d.as_dict() for k, d in setup.dims().items()})
         study.enqueue_trial(_defaults_in_space(setup), user_attrs={"defaults": True}, skip_if_exists=True)
     return study
@@ -247,7 +248,7 @@ class Scorer:
         return {"score": mean("error"), "ratio": mean("ratio"), "paper_error": mean("paper_error"),
                 "paper_ratio": mean("paper_ratio"), "online_seconds": mean("online_seconds"),
                 "spinup_seconds": mean("spinup_seconds"), "per_seed": [r["error"] for r in rows],
-                "params": _plain(build(0).params.as_dict())}
+                "params": _jsonable(build(0).params.as_dict())}
 
 
 def _objective(setup: TuneSetup, scorer: Scorer):
@@ -509,68 +510,3 @@ def report(setup: TuneSetup, storage: str = DEFAULT_STORAGE, out_dir: Path | Non
             paths.append(p)
     return rows, paths
 
-
-def _plain(obj):
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
-def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
-                   n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu", store_dir: Path | None = None,
-                   progress: Callable[[str], None] | None = None) -> list[dict]:
-    """The filter's defaults against each preset (at the preset's level) on ``seeds``: mean aa-SW2,
-    error/floor (ours and the paper code's protocol) and online seconds per step. Spin-ups are
-    shared between levels (:func:`reuse_spinups`), so the defaults train once per seed. With
-    ``store_dir`` every run is a record there as it finishes, and a rerun skips the stored ones."""
-    from .. import models
-    from .. import reference as refmod
-    from ..filters.learned import reuse_spinups
-    from ..presets import read_preset
-    from .run import simulate_observations
-    from .spec import RunSpec, execute
-    from .store import ResultStore
-
-    store = ResultStore(Path(store_dir)) if store_dir is not None else None
-    mdl = models.make(model, **(model_params or {}))
-    refs: dict[int, Any] = {}
-    spinups: dict = {}
-    rows = []
-    for preset in presets:
-        entry = read_preset(preset).get("filters", {}).get(name)
-        if entry is None:
-            raise ValueError(f"preset {preset!r} has no entry for filter {name!r}")
-        level = int(entry.get("source", {}).get("budget", 0))
-        out: dict[str, list] = {"default": [], "preset": []}
-        for seed in seeds:
-            for which in ("default", "preset"):
-                spec = RunSpec(model=model, filter=name, n_particles=n_particles, n_steps=n_steps, seed=seed,
-                               model_params=dict(model_params or {}), budget=level, device=device,
-                               preset=preset if which == "preset" else None, tag=f"check:{preset}:{which}")
-                rec = store.get(spec.key()) if store is not None else None
-                if rec is None or rec.get("status") != "ok":
-                    if seed not in refs:
-                        refs[seed] = refmod.compute(mdl, simulate_observations(mdl, n_steps, seed)[1], seed=seed)
-                    with reuse_spinups(spinups):
-                        rec = execute(spec, reference=refs[seed])
-                    if rec["status"] != "ok":
-                        raise ValueError(f"{name} {which} at level {level}, seed {seed} failed: {rec['reason']}")
-                    if store is not None:
-                        store.write(rec)
-                out[which].append(rec["summary"])
-                if progress:
-                    progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {rec['summary']['error']:.4f}")
-        row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds)}
-        for which, summaries in out.items():
-            for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
-                               ("paper_ratio", "paper e/f"), ("online_seconds", "online s")):
-                vals = np.array([s[key] for s in summaries], dtype=float)
-                row[f"{which} {short}"] = float(np.mean(vals))
-                if key == "error" and len(vals) > 1:
-                    row[f"{which} sem"] = float(vals.std(ddof=1) / np.sqrt(len(vals)))
-        rows.append(row)
-    return rows
