@@ -115,10 +115,8 @@ def cmd_tune(args) -> int:
 def _preset_current(setup, args) -> bool:
     """True if the preset already holds this study's incumbent (same study, trial and trial count)."""
     from .experiment import tune as T
-    from .presets import HERE
 
-    level = setup.budget if setup.stage == 2 else 0
-    path = Path(args.out or HERE) / f"{args.name or f'{setup.model}-N{setup.n_particles}-L{level}'}.json"
+    path = T.preset_file(setup, args.name, Path(args.out) if args.out else None)
     if not path.exists():
         return False
     entry = json.loads(path.read_text()).get("filters", {}).get(setup.filter)

@@ -446,17 +446,24 @@ def stage1_incumbent(setup: TuneSetup, storage: str = DEFAULT_STORAGE) -> dict[s
     return incumbent(open_study(s1, storage, create=False))["params"]
 
 
+def preset_file(setup: TuneSetup, name: str | None = None, out_dir: Path | None = None) -> Path:
+    """Where ``setup``'s preset entry goes: ``{model}-N{N}-L{level}.json`` among the shipped presets by default."""
+    from ..presets import HERE
+
+    level = setup.budget if setup.stage == 2 else 0
+    return Path(out_dir or HERE) / f"{name or f'{setup.model}-N{setup.n_particles}-L{level}'}.json"
+
+
 def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str | None = None,
                  out_dir: Path | None = None, expected: dict | None = None) -> Path:
     """Write the incumbent of ``setup``'s study as the filter's entry of preset ``name``
     (default ``{model}-N{N}-L{level}``) with its space, trials, seeds, score and date."""
-    from ..presets import HERE, write_preset_entry
+    from ..presets import write_preset_entry
 
     study = open_study(setup, storage, create=False)
     best = incumbent(study)
     level = setup.budget if setup.stage == 2 else 0
-    name = name or f"{setup.model}-N{setup.n_particles}-L{level}"
-    path = Path(out_dir or HERE) / f"{name}.json"
+    path = preset_file(setup, name, out_dir)
     params = dict(best["params"])
     params.pop("online_iters", None) if setup.stage == 2 else params.update(online_iters=0)
     finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
@@ -510,3 +517,59 @@ def report(setup: TuneSetup, storage: str = DEFAULT_STORAGE, out_dir: Path | Non
             paths.append(p)
     return rows, paths
 
+
+
+def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
+                   n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu", store_dir: Path | None = None,
+                   progress: Callable[[str], None] | None = None) -> list[dict]:
+    """The filter's defaults against each preset (at the preset's level) on ``seeds``: mean aa-SW2,
+    error/floor (ours and the paper code's protocol) and online seconds per step. Spin-ups are
+    shared between levels (:func:`reuse_spinups`), so the defaults train once per seed. With
+    ``store_dir`` every run is a record there as it finishes, and a rerun skips the stored ones."""
+    from .. import models
+    from .. import reference as refmod
+    from ..filters.learned import reuse_spinups
+    from ..presets import read_preset
+    from .run import simulate_observations
+    from .spec import RunSpec, execute
+    from .store import ResultStore
+
+    store = ResultStore(Path(store_dir)) if store_dir is not None else None
+    mdl = models.make(model, **(model_params or {}))
+    refs: dict[int, Any] = {}
+    spinups: dict = {}
+    rows = []
+    for preset in presets:
+        entry = read_preset(preset).get("filters", {}).get(name)
+        if entry is None:
+            raise ValueError(f"preset {preset!r} has no entry for filter {name!r}")
+        level = int(entry.get("source", {}).get("budget", 0))
+        out: dict[str, list] = {"default": [], "preset": []}
+        for seed in seeds:
+            for which in ("default", "preset"):
+                spec = RunSpec(model=model, filter=name, n_particles=n_particles, n_steps=n_steps, seed=seed,
+                               model_params=dict(model_params or {}), budget=level, device=device,
+                               preset=preset if which == "preset" else None, tag=f"check:{preset}:{which}")
+                rec = store.get(spec.key()) if store is not None else None
+                if rec is None or rec.get("status") != "ok":
+                    if seed not in refs:
+                        refs[seed] = refmod.compute(mdl, simulate_observations(mdl, n_steps, seed)[1], seed=seed)
+                    with reuse_spinups(spinups):
+                        rec = execute(spec, reference=refs[seed])
+                    if rec["status"] != "ok":
+                        raise ValueError(f"{name} {which} at level {level}, seed {seed} failed: {rec['reason']}")
+                    if store is not None:
+                        store.write(rec)
+                out[which].append(rec["summary"])
+                if progress:
+                    progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {rec['summary']['error']:.4f}")
+        row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds)}
+        for which, summaries in out.items():
+            for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
+                               ("paper_ratio", "paper e/f"), ("online_seconds", "online s")):
+                vals = np.array([s[key] for s in summaries], dtype=float)
+                row[f"{which} {short}"] = float(np.mean(vals))
+                if key == "error" and len(vals) > 1:
+                    row[f"{which} sem"] = float(vals.std(ddof=1) / np.sqrt(len(vals)))
+        rows.append(row)
+    return rows
