@@ -40,6 +40,12 @@ COSTS = {
     "fmf": ((7.1, 0.24), (6.8, 0.25)), "sif-ode": ((6.0, 0.26), (5.0, 0.25)),
     "sif-sde": ((11.6, 0.40), (5.2, 0.29)), "sbf": ((12.5, 0.80), (21.1, 1.67)),
 }
+# calibration() of the quick profile's 104 distinct runs, from a fresh clone on the idle 2-core machine
+# (2026-12-16, 28.9 min wall with 2 workers): the bench figures above underestimate whole runs (short
+# spin-ups and Lorenz-63 runs cost more per step than the benchmark's), so estimate() applies this
+# unless given its own.
+CALIBRATED = {"overhead": 0.66, "factors": {"krf": 1.57, "sif-sde": 1.2, "fmf": 2.19, "otf": 3.36,
+                                            "sif-ode": 2.5, "sbf": 3.36}, "runs": 104}
 DIM_EXPONENT = 0.5          # assumed growth of a learned filter's cost with n (networks are width-bound)
 REFERENCE_SECONDS = {"block-sir": 0.17, "sir": 0.8}   # per block-step of 10^5 / per step of 10^6 particles
 
@@ -102,8 +108,9 @@ def calibration(folder: str | os.PathLike) -> dict[str, Any]:
 
 def estimate(profile: str, workers: int = 2, *, calibrated: dict | None = None, **kw) -> dict[str, Any]:
     """Run count and a cost estimate (hours on 2 cores and on ``workers`` workers) from :data:`COSTS`,
-    corrected by ``calibrated`` (:func:`calibration`) where given."""
+    corrected by ``calibrated`` (:func:`calibration`; default the shipped :data:`CALIBRATED`)."""
     sweeps, specs = plan(profile, **kw)
+    calibrated = CALIBRATED if calibrated is None else calibrated
     factors = (calibrated or {}).get("factors", {})
     overhead = (calibrated or {}).get("overhead", 0.0)
     per_sweep = {}
