@@ -47,16 +47,19 @@ def test_conditional_net_broadcasts_one_observation_and_time():
 
 
 @pytest.mark.parametrize("act", sorted(ACTIVATIONS))
-@pytest.mark.parametrize("layernorm", [False, True])
-def test_value_and_divergence_match_autograd(act, layernorm):
+@pytest.mark.parametrize("layernorm,linear", [(False, False), (True, False), (False, True)])
+def test_value_and_divergence_match_autograd(act, layernorm, linear):
     """The closed-form tangent pass gives the network output and the trace of its x-Jacobian
-    (torch.func reference) for every activation, with and without LayerNorm; Hutchinson probes
-    average to it within their standard error; ``ResMLP.jvp`` equals torch.func.jvp for general
-    tangents. Catches a wrong activation derivative, a missing residual/LayerNorm term or the
-    y/time columns leaking into the divergence."""
+    (torch.func reference) for every activation, with and without LayerNorm and the affine path;
+    Hutchinson probes average to it within their standard error; ``ResMLP.jvp`` equals
+    torch.func.jvp for general tangents. Catches a wrong activation derivative, a missing
+    residual/LayerNorm/affine term or the y/time columns leaking into the divergence."""
     torch.manual_seed(0)
     net = ConditionalNet(3, 2, 3, width=16, depth=2, act=act, layernorm=layernorm, zero_out=False,
-                         time_dim=4).double()
+                         time_dim=4, linear=linear).double()
+    if linear:  # the affine path starts at zero: give it weights, or the test could not see it
+        torch.nn.init.normal_(net.net.skip.weight)
+        torch.nn.init.normal_(net.net.skip.bias)
     x, y, t = torch.randn(6, 3).double(), torch.randn(6, 2).double(), torch.rand(6).double()
     out, div = net.value_and_divergence(x, y, t)
     jac = torch.func.vmap(torch.func.jacrev(lambda a, b, c: net(a[None], b[None], c[None])[0]))(x, y, t)

@@ -189,3 +189,56 @@ def test_bad_parameter_is_rejected():
         gf.filters.make("otf", map_steps=0)
     with pytest.raises(ValueError, match="critic_lr_ratio"):
         gf.filters.make("otf", critic_lr_ratio=2.0)
+
+
+def test_gradient_map_and_quadratic_form_are_exact_gradients():
+    """``GradientMap`` returns ∇ₓ of its potential (network + quadratic form) as autograd does, for a
+    single broadcast observation row too, and ``QuadraticForm.gradient`` is ∇ₓ of its value. Catches a
+    missing symmetrisation of S, a y-column leaking into the gradient or a wrong broadcast."""
+    from genfilter.filters.otf import GradientMap, QuadraticForm
+    from genfilter.nn import ConditionalNet
+
+    torch.manual_seed(0)
+    net = ConditionalNet(3, 2, 1, width=8, depth=1, zero_out=False).double()
+    quad = QuadraticForm(3, 2).double()
+    torch.nn.init.normal_(quad.s)
+    torch.nn.init.normal_(quad.b)
+    gmap = GradientMap(net, quad)
+    x = torch.randn(5, 3, dtype=torch.float64, requires_grad=True)
+    for y in (torch.randn(5, 2).double(), torch.randn(1, 2).double()):
+        exact = torch.autograd.grad((net(x, y).squeeze(-1) + quad(x, y)).sum(), x)[0]
+        assert torch.allclose(gmap(x, y), exact, atol=1e-10)
+        q_exact = torch.autograd.grad(quad(x, y).sum(), x)[0]
+        assert torch.allclose(quad.gradient(x, y.expand(5, -1)), q_exact, atol=1e-10)
+
+
+@pytest.mark.parametrize("variant", [dict(gradient_map=True), dict(affine=True), dict(ema_decay=0.99)])
+def test_map_variants_recover_the_gaussian_brenier_map(variant):
+    """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights) still
+    learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior std on the bulk at
+    N = 1000 (measured 3 % at N = 2000 for each, as for the default). Catches an option that is wired in
+    but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
+    updated: that map stays the identity, 100 % off)."""
+    prob = GaussianProblem(gamma=0.5, y_obs=1.0)
+    x, y = prob.sample(1000, np.random.default_rng(3))
+    xa = gf.filters.make("otf", seed=0, **FAST, **variant).assimilate(x, y, np.array([prob.y_obs]))
+    exact = prob.ot_map(x, np.array([[prob.y_obs]]))
+    bulk = np.abs(x[:, 0]) < 2.0
+    rms = np.sqrt(np.mean((xa[bulk] - exact[bulk]) ** 2))
+    print(f"otf {variant}: gaussian map rms {rms:.4f}")
+    assert rms < 0.10 * math.sqrt(prob.posterior_moments()[1]), rms
+
+
+def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
+    """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps (issue 12's cheapest discriminating size): the
+    mean aa-SW2 over the cycle within 3.0× the mean sampling floor of the exact Kalman posterior
+    (measured 2.53 with the default online schedule, rate 10⁻³ decayed to zero within each step; 4.64
+    with the old constant 10⁻⁴, whose online steps could not follow the changing posterior, nor could
+    a frozen map: 7.9)."""
+    from genfilter.experiment.run import run
+
+    model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
+    r = run(model, gf.filters.make("otf", seed=0), 2000, 10, seed=0, keep_particles=False)
+    ratio = float(np.mean(r.error) / np.mean(r.floor))
+    print("otf linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
+    assert ratio < 3.0, ratio

@@ -195,6 +195,20 @@ def test_cli_bench_writes_the_design_json(tmp_path):
     assert len(alone) == 1 and rows["sir"]["analysis_ratio"] == pytest.approx(alone[0]["summary"]["paper_ratio"])
 
 
+
+def test_cli_bench_runs_on_the_linear_gaussian_model(tmp_path):
+    """bench --model linear-gaussian: the runs are on that model with its sizes (scored against the exact
+    Kalman posterior), and the JSON says so; the EnKF there is near the floor (catches a bench that
+    silently keeps the quadratic model, where the EnKF is several times the floor)."""
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--model", "linear-gaussian", "--dim", "4", "--obs-dim", "2", "--filters", "enkf",
+                 "--sizes", "500", "--steps", "3", "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    assert rep["config"]["model"] == "linear-gaussian" and rep["config"]["model_params"] == {"dim": 4, "obs_dim": 2}
+    run = rep["runs"][0]
+    assert run["model"] == "linear-gaussian" and run["spec"]["model_params"] == {"dim": 4, "obs_dim": 2}
+    assert rep["summary"][0]["ratio"] < 2.0, rep["summary"][0]
+
 class _Shift(gf.filters.Filter):
     """A deliberately wrong 'analysis' (x + 5) that records every forecast it is given."""
 

@@ -197,8 +197,10 @@ def test_cost_model_calibration_from_stored_records(tmp_path):
                    "filter": spec.filter, "wall_seconds": wall, "summary": {}})
     cal = calibration(tmp_path)
     assert cal["overhead"] == 2.0 and cal["factors"] == {"fmf": pytest.approx(3.0)}
-    plain = estimate("quick", filters=["fmf"])
+    plain = estimate("quick", filters=["fmf"], calibrated={})   # the bench figures alone
     fixed = estimate("quick", filters=["fmf"], calibrated=cal)
+    from genfilter.experiment.reproduce import CALIBRATED
+    assert estimate("quick", filters=["fmf"]) == estimate("quick", filters=["fmf"], calibrated=CALIBRATED)
     from genfilter.experiment.reproduce import plan
 
     specs = plan("quick", filters=["fmf"])[1]

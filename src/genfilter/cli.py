@@ -242,17 +242,20 @@ def cmd_bench(args) -> int:
     _prepare_out(path.parent if str(path.parent) else Path("."))
     out = _prepare_out(Path(args.out)) if args.out else None
     sets = _parse_sets(args.set, sorted(set(names) | {"enkf"}))
+    mparams = {"obs_dim": args.obs_dim} if args.obs_dim is not None else {}
     specs = bench_specs(names, sizes, dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
-                        budget=args.budget, analysis_only=args.analysis_only, filter_params=sets)
+                        budget=args.budget, analysis_only=args.analysis_only, filter_params=sets,
+                        model=args.model, model_params=mparams)
     specs = _with_preset(specs, args.preset)
     records = _run_driver(specs, out, args, keep=False)
     report = bench_report(records, sizes, names, dim=args.dim, n_steps=args.steps, seeds=args.seeds,
-                          device=args.device, budget=args.budget, analysis_only=args.analysis_only)
+                          device=args.device, budget=args.budget, analysis_only=args.analysis_only,
+                          model=args.model, model_params=specs[0].model_params if specs else {})
     summary = report["summary"]
     path.write_text(json.dumps(report, indent=1, default=str))
     for n in sizes:
         table([r for r in summary if r["N"] == n],
-              f"bench: quadratic n={args.dim}, N={n}, {args.seeds} seed(s); paper e/f = the paper code's protocol")
+              f"bench: {args.model} n={args.dim}, N={n}, {args.seeds} seed(s); paper e/f = the paper code's protocol")
     warn(f"benchmark written to {path}")
     return 1 if any(r["status"] != "ok" for r in records) else 0
 
@@ -292,7 +295,7 @@ def cmd_reproduce(args) -> int:
     if args.dry_run:
         cal = calibration(args.calibrate) if args.calibrate else None
         basis = (f"per-run costs calibrated on {cal['runs']} runs stored in {args.calibrate}" if cal
-                 else "per-run costs measured on this project's 2-core machine")
+                 else "per-run costs measured on this project's 2-core machine, calibrated on its quick profile")
         for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
             est = estimate(profile, workers=args.workers, seeds=args.seeds, filters=filters, calibrated=cal)
             print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
@@ -444,7 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--filters", default="all", help="comma-separated names or 'all'")
     p.set_defaults(func=cmd_compare)
-    p = sub.add_parser("bench", help="speed/accuracy benchmark on the quadratic model (DESIGN §9)")
+    p = sub.add_parser("bench", help="speed/accuracy benchmark, the quadratic model by default (DESIGN §9)")
+    p.add_argument("--model", default="quadratic", help="model name (quadratic, linear-gaussian, lorenz63, ...)")
+    p.add_argument("--obs-dim", type=_at_least(1, "obs-dim"), default=None, help="observation dimension (linear-gaussian)")
     p.add_argument("--json", default="bench.json")
     p.add_argument("--out", default=None, help="store the run records here (a rerun skips stored runs)")
     p.add_argument("--filters", default="all")

@@ -1,4 +1,5 @@
-"""``genfilter bench``: speed and accuracy of every filter on the quadratic benchmark (DESIGN §9).
+"""``genfilter bench``: speed and accuracy of every filter on the quadratic benchmark (DESIGN §9), or
+on any other model (the linear-Gaussian one scores against the exact Kalman posterior).
 
 For each filter and ensemble size: spin-up seconds (first analysis step), online seconds per
 step (mean of the later steps), mean aa-SW2 and sampling floor over the steps, under our
@@ -36,8 +37,12 @@ PAPER_CODE = {
 
 def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, n_steps: int = 20, seeds: int = 1,
                 device: str = "cpu", budget: int | None = None, analysis_only: bool = False,
-                filter_params: dict[str, dict] | None = None) -> list[RunSpec]:
-    """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x N x seed."""
+                filter_params: dict[str, dict] | None = None, model: str = "quadratic",
+                model_params: dict | None = None) -> list[RunSpec]:
+    """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x N x seed, on
+    the quadratic model of dimension ``dim`` unless ``model``/``model_params`` say otherwise
+    (``linear-gaussian`` has the exact Kalman posterior as its reference)."""
+    mparams = {"dim": dim, **(model_params or {})} if model in ("quadratic", "linear-gaussian") else dict(model_params or {})
     filters = list(filters)
     if "enkf" not in filters:
         filters = ["enkf"] + filters
@@ -45,8 +50,8 @@ def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, 
     for n in sizes:
         for name in filters:
             for s in range(seeds):
-                kw = dict(model="quadratic", filter=name, n_particles=int(n), n_steps=n_steps, seed=s,
-                          model_params={"dim": dim}, filter_params=dict((filter_params or {}).get(name, {})),
+                kw = dict(model=model, filter=name, n_particles=int(n), n_steps=n_steps, seed=s,
+                          model_params=dict(mparams), filter_params=dict((filter_params or {}).get(name, {})),
                           budget=budget, device=device, tag="bench")
                 specs.append(RunSpec(**kw))
                 if analysis_only and n <= 4000:   # the reference's joint sample holds 4000 draws
@@ -104,13 +109,14 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
 
 
 def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str], *, dim: int, n_steps: int,
-                 seeds: int, device: str, budget: int | None, analysis_only: bool) -> dict[str, Any]:
+                 seeds: int, device: str, budget: int | None, analysis_only: bool,
+                 model: str = "quadratic", model_params: dict | None = None) -> dict[str, Any]:
     """The JSON report of a benchmark's records: machine, configuration, summary rows and the runs."""
     import torch
 
     plain = [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")} for r in records]
     return {"machine": {"platform": platform.platform(), "python": sys.version.split()[0], "torch": torch.__version__,
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
-            "config": {"model": "quadratic", "dim": dim, "n_steps": n_steps, "sizes": list(sizes), "seeds": seeds,
+            "config": {"model": model, "model_params": model_params or {}, "dim": dim, "n_steps": n_steps, "sizes": list(sizes), "seeds": seeds,
                        "budget": budget, "analysis_only": analysis_only},
             "paper_code": PAPER_CODE, "summary": summarise(records, sizes, filters), "runs": plain}

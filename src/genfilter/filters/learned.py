@@ -85,6 +85,8 @@ class TrainingParams(FilterParams):
     warmup_frac: float = param(0.02, lo=0.0, hi=0.5, doc="fraction of iterations of linear LR warm-up")
     grad_clip: float = param(1.0, lo=0.0, hi=1e6, doc="gradient-norm clip (0 = off)")
     schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
+    online_schedule: str = param("constant", choices=("cosine", "constant"),
+                                 doc="online learning-rate schedule (cosine: decays to zero within each step)")
 
     def batch(self, spinup: bool) -> int:
         """Mini-batch size of the spin-up (``True``) or online (``False``) regime."""
@@ -96,7 +98,7 @@ class TrainingParams(FilterParams):
             return OptimConfig(lr=self.lr, weight_decay=self.weight_decay, warmup_frac=self.warmup_frac,
                                grad_clip=self.grad_clip, schedule=self.schedule)
         return OptimConfig(lr=self.online_lr, weight_decay=self.online_weight_decay, warmup_frac=0.0,
-                           grad_clip=self.grad_clip, schedule="constant")
+                           grad_clip=self.grad_clip, schedule=self.online_schedule)
 
 
 # Stage 2 of the tuning (paper sec. IV-A): the online optimiser at a budget level. The level fixes the

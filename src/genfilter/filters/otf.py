@@ -37,12 +37,20 @@ class OTFParams(NetParams, TrainingParams):
     spinup_iters: int = like(TrainingParams, "spinup_iters", 500, doc="outer iterations at the first analysis step")
     online_iters: int = like(TrainingParams, "online_iters", 32, doc="outer iterations at each later step")
     lr: float = like(TrainingParams, "lr", 3e-3, doc="spin-up learning rate of the map T")
-    online_lr: float = like(TrainingParams, "online_lr", 1e-4, doc="online learning rate of the map T")
+    online_lr: float = like(TrainingParams, "online_lr", 1e-3, doc="online learning rate of the map T")
+    online_schedule: str = like(TrainingParams, "online_schedule", "cosine",
+                                doc="online schedule: cosine decays to zero within each step (issue 12)")
     grad_clip: float = like(TrainingParams, "grad_clip", 1.0, doc="gradient-norm clip per network (0 = off)")
     map_steps: int = param(4, lo=1, hi=1000, doc="map (T) steps per critic (f) step")
     critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
     critic_width: int = like(NetParams, "width", 64, doc="hidden width of the critic f")
     critic_depth: int = like(NetParams, "depth", 2, doc="residual blocks of the critic f")
+    ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="the analysis uses an exponential moving average "
+                                                          "of the map's weights over its training steps (0 = off)")
+    gradient_map: bool = param(False, doc="T = x + ∇ₓψ(x, y) for a scalar network ψ (closed-form gradient): "
+                                          "a symmetric Jacobian, as every Brenier map has")
+    affine: bool = param(False, doc="an affine path in T and a quadratic form in f (zero at start): the "
+                                    "Gaussian case's exact map and critic, so the networks learn only the rest")
 
 
 class OTF(LearnedFilter):
@@ -58,18 +66,28 @@ class OTF(LearnedFilter):
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        self.map = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
-                                      layernorm=p.layernorm, zero_out=True).to(self.device)
+        if p.gradient_map:
+            self.map = GradientMap(gnn.ConditionalNet(dim_x, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
+                                                      layernorm=p.layernorm, zero_out=True),
+                                   QuadraticForm(dim_x, dim_y) if p.affine else None).to(self.device)
+        else:
+            self.map = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
+                                          layernorm=p.layernorm, zero_out=True, linear=p.affine).to(self.device)
         self.critic = gnn.ConditionalNet(dim_x, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
-                                         act=p.act, layernorm=p.layernorm, zero_out=True).to(self.device)
+                                         act=p.act, layernorm=p.layernorm, zero_out=True,
+                                         linear=p.affine).to(self.device)
+        self.quadratic = QuadraticForm(dim_x, dim_y).to(self.device) if p.affine else None
+        self.map_ema = gnn.EMA(self.map, p.ema_decay, warmup=True) if p.ema_decay > 0 else None
 
-    def apply_map(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        """``T(x, y) = x + net(x, y)`` (standardised units)."""
-        return x + self.map(x, y)
+    def apply_map(self, x: torch.Tensor, y: torch.Tensor, *, averaged: bool = False) -> torch.Tensor:
+        """``T(x, y) = x + net(x, y)`` (standardised units); ``averaged``: the EMA weights, if kept."""
+        net = self.map_ema.module if averaged and self.map_ema is not None else self.map
+        return x + net(x, y)
 
     def potential(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """The critic ``f(x, y)`` as a vector (B,)."""
-        return self.critic(x, y).squeeze(-1)
+        f = self.critic(x, y).squeeze(-1)
+        return f if self.quadratic is None else f + self.quadratic(x, y)
 
     def fit(self, x, y, *, iters, spinup):
         p = self.params
@@ -85,11 +103,15 @@ class OTF(LearnedFilter):
         p = self.params
         t_params = [q for q in self.map.parameters() if q.requires_grad]
         f_params = [q for q in self.critic.parameters() if q.requires_grad]
+        if self.quadratic is not None:
+            f_params += list(self.quadratic.parameters())
         opt_t, opt_f = gnn.make_optimizer(t_params, cfg_t), gnn.make_optimizer(f_params, cfg_f)
         sched_t = gnn.make_schedule(opt_t, iters * p.map_steps, cfg_t)
         sched_f = gnn.make_schedule(opt_f, iters, cfg_f)
         saddle = torch.empty(iters, device=self.device)
         where = self.where()
+        if self.map_ema is not None:
+            self.map_ema.restart()
         for k in range(iters):
             for _ in range(p.map_steps):
                 xj, yj, xbar = self.independent_pairs(x, y, batch)
@@ -97,6 +119,8 @@ class OTF(LearnedFilter):
                 loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
                 _step(opt_t, t_params, loss_t, cfg_t.grad_clip)
                 sched_t.step()
+                if self.map_ema is not None:
+                    self.map_ema.update(self.map)
             tx = tx.detach()  # the last map step's output (one update stale), as the critic's input
             f_joint, f_map = self.potential(xj, yj).mean(), self.potential(tx, yj).mean()
             loss_f = f_map - f_joint
@@ -120,12 +144,50 @@ class OTF(LearnedFilter):
         return float(value)
 
     def transport(self, x, y, y_obs):
-        return self.apply_map(x, y_obs)
+        return self.apply_map(x, y_obs, averaged=True)
+
+
+class QuadraticForm(nn.Module):
+    """``½ xᵀ S x + xᵀ B y`` with S symmetric, both zero at start: the part of the critic that is
+    quadratic in x. With the critic's affine path it is the exact critic of a Gaussian posterior
+    (``∇ₓ f = x − T⁻¹(x, y)`` is affine when T is)."""
+
+    def __init__(self, dim_x: int, dim_y: int) -> None:
+        super().__init__()
+        self.s = nn.Parameter(torch.zeros(dim_x, dim_x))
+        self.b = nn.Parameter(torch.zeros(dim_x, dim_y))
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        sym = 0.5 * (self.s + self.s.t())
+        if y.shape[0] != x.shape[0]:
+            y = y.expand(x.shape[0], -1)
+        return 0.5 * ((x @ sym) * x).sum(-1) + ((y @ self.b.t()) * x).sum(-1)
+
+    def gradient(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``∇ₓ = S x + B y`` (B, dim_x)."""
+        return x @ (0.5 * (self.s + self.s.t())) + y @ self.b.t()
+
+
+class GradientMap(nn.Module):
+    """The displacement ``∇ₓψ(x, y)`` of a scalar potential ψ (a ConditionalNet, plus a
+    :class:`QuadraticForm` whose gradient is the affine part), in closed form through the network's
+    forward-mode tangents (:meth:`genfilter.nn.ResMLP.jvp`): first-order autograd trains it."""
+
+    def __init__(self, potential: "gnn.ConditionalNet", quadratic: "QuadraticForm | None" = None) -> None:
+        super().__init__()
+        self.potential, self.quadratic = potential, quadratic
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        _, jv = self.potential.net.jvp(self.potential.inputs(x, y), None, k=x.shape[1])
+        grad = jv[..., 0]
+        if self.quadratic is not None:
+            grad = grad + self.quadratic.gradient(x, y)
+        return grad
 
 
 def _step(opt: torch.optim.Optimizer, params: list[nn.Parameter], loss: torch.Tensor, clip: float) -> None:
     """One optimiser step on ``params`` only (gradients of the other network are not formed)."""
-    grads = torch.autograd.grad(loss, params)
+    grads = torch.autograd.grad(loss, params, allow_unused=True)  # a potential's output bias has no gradient
     for q, g in zip(params, grads):
         q.grad = g
     if clip > 0:

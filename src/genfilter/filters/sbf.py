@@ -63,6 +63,8 @@ class SBFParams(NetParams, TimeParams, TrainingParams):
     # the K midpoint labels on unit time get distinct features at these frequencies
     time_max_period: float = like(TimeParams, "time_max_period", 20.0)
     # bridge
+    affine: bool = param(False, doc="an affine path in both policies (zero at start), the form of the "
+                                    "Gaussian bridge's drifts")
     g: float = param(1.0, lo=1e-3, hi=100.0, doc="reference diffusion g (standardised units per unit tau)")
     steps: int = param(20, lo=1, hi=1000, doc="Euler-Maruyama steps K on tau in [0, 1]")
     grid_power: float = param(1.5, lo=1.0, hi=4.0, doc="time grid tau_j = (j/K)^power (1 = uniform)")
@@ -91,7 +93,7 @@ class SchrodingerBridge:
 
         def policy() -> ConditionalNet:
             return ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
-                                  layernorm=p.layernorm, zero_out=True, time_dim=p.time_dim,
+                                  layernorm=p.layernorm, zero_out=True, linear=p.affine, time_dim=p.time_dim,
                                   time_scale=p.time_scale, time_max_period=p.time_max_period).to(device)
 
         self.fwd, self.bwd = policy(), policy()                 # Z and Ẑ, both start at zero

@@ -83,12 +83,18 @@ class ResMLP(nn.Module):
     """Input layer, ``depth`` residual blocks, activation, output layer.
 
     ``zero_out=True`` zeroes the output layer so a residual map ``x + net`` starts at the
-    identity and a velocity field starts at zero.
+    identity and a velocity field starts at zero. ``linear=True`` adds an affine path from the
+    input straight to the output (zero at initialisation): an affine function, such as the
+    transport between Gaussians, is then exact, and the MLP only has to learn what is not affine.
     """
 
     def __init__(self, in_dim: int, out_dim: int, *, width: int = 64, depth: int = 2, act: str = "silu",
-                 layernorm: bool = False, zero_out: bool = True) -> None:
+                 layernorm: bool = False, zero_out: bool = True, linear: bool = False) -> None:
         super().__init__()
+        self.skip = nn.Linear(in_dim, out_dim) if linear else None
+        if self.skip is not None:
+            nn.init.zeros_(self.skip.weight)
+            nn.init.zeros_(self.skip.bias)
         self.width = width
         self.inp = nn.Linear(in_dim, width)
         self.blocks = nn.Sequential(*[ResidualBlock(width, act, layernorm) for _ in range(depth)])
@@ -103,7 +109,8 @@ class ResMLP(nn.Module):
         return self.act(self.blocks(self.inp(z)))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.out(self.features(z))
+        out = self.out(self.features(z))
+        return out if self.skip is None else out + self.skip(z)
 
     def jvp(self, z: torch.Tensor, tz: torch.Tensor | None = None, *,
             k: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -122,7 +129,12 @@ class ResMLP(nn.Module):
         for block in self.blocks:
             h, th = block.jvp(h, th)
         f, slope = _act_and_slope(self.act, h)
-        return self.out(f), (th * slope[:, None, :]) @ self.out.weight.t()
+        out, jv = self.out(f), (th * slope[:, None, :]) @ self.out.weight.t()
+        if self.skip is not None:
+            ws = self.skip.weight[:, :k]                             # (out, k)
+            out = out + self.skip(z)
+            jv = jv + (ws.t().unsqueeze(0) if tz is None else tz @ ws.t())
+        return out, jv
 
 
 class TimeEmbedding(nn.Module):
@@ -153,13 +165,13 @@ class ConditionalNet(nn.Module):
     """
 
     def __init__(self, dim_x: int, dim_y: int, out_dim: int, *, width: int = 64, depth: int = 2,
-                 act: str = "silu", layernorm: bool = False, zero_out: bool = True,
+                 act: str = "silu", layernorm: bool = False, zero_out: bool = True, linear: bool = False,
                  time_dim: int = 0, time_scale: float = 100.0, time_max_period: float = 50.0) -> None:
         super().__init__()
         self.dim_x, self.dim_y, self.out_dim, self.width = dim_x, dim_y, out_dim, width
         self.embed = TimeEmbedding(time_dim, time_scale, time_max_period) if time_dim else None
         self.net = ResMLP(dim_x + dim_y + time_dim, out_dim, width=width, depth=depth, act=act,
-                          layernorm=layernorm, zero_out=zero_out)
+                          layernorm=layernorm, zero_out=zero_out, linear=linear)
 
     def inputs(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
         if y.shape[0] != x.shape[0]:
@@ -177,7 +189,10 @@ class ConditionalNet(nn.Module):
         return self.net.features(self.inputs(x, y, tau))
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
-        """The output layer on :meth:`features`: ``head(features(x, y, tau)) == net(x, y, tau)``."""
+        """The output layer on :meth:`features`: ``head(features(x, y, tau)) == net(x, y, tau)``
+        (for a network without the affine path, which reads the inputs, not the features)."""
+        if self.net.skip is not None:
+            raise ValueError("head() cannot add the affine path of a linear=True network: call the network")
         return self.net.out(h)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
