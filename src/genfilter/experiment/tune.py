@@ -104,6 +104,11 @@ class TuneSetup:
     def steps(self) -> int:
         return self.stage1_steps if self.stage == 1 else self.n_steps
 
+    @property
+    def level(self) -> int:
+        """The budget level the study's preset is for (stage 1 makes the level-0 preset)."""
+        return self.budget if self.stage == 2 else 0
+
     def dims(self) -> dict[str, Dim]:
         return search_space(self.filter, self.stage, self.space)
 
@@ -450,8 +455,7 @@ def preset_file(setup: TuneSetup, name: str | None = None, out_dir: Path | None 
     """Where ``setup``'s preset entry goes: ``{model}-N{N}-L{level}.json`` among the shipped presets by default."""
     from ..presets import HERE
 
-    level = setup.budget if setup.stage == 2 else 0
-    return Path(out_dir or HERE) / f"{name or f'{setup.model}-N{setup.n_particles}-L{level}'}.json"
+    return Path(out_dir or HERE) / f"{name or f'{setup.model}-N{setup.n_particles}-L{setup.level}'}.json"
 
 
 def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str | None = None,
@@ -462,7 +466,6 @@ def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str 
 
     study = open_study(setup, storage, create=False)
     best = incumbent(study)
-    level = setup.budget if setup.stage == 2 else 0
     path = preset_file(setup, name, out_dir)
     params = dict(best["params"])
     params.pop("online_iters", None) if setup.stage == 2 else params.update(online_iters=0)
@@ -471,7 +474,7 @@ def write_preset(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, name: str 
         k: best.get(k) for k in ("score", "ratio", "paper_error", "paper_ratio", "online_seconds")}
     source = {"study": study.study_name, "storage": storage, "trial": best["number"], "trials": len(finished),
               "seeds": list(setup.seeds), "n_particles": setup.n_particles, "steps": setup.steps,
-              "model": setup.model, "model_params": setup.model_params, "budget": level,
+              "model": setup.model, "model_params": setup.model_params, "budget": setup.level,
               "space": study.user_attrs.get("space", {}), "date": datetime.date.today().isoformat()}
     write_preset_entry(path, setup.filter, params, {**exp, "seeds": list(setup.seeds)}, source)
     return path
@@ -516,7 +519,6 @@ def report(setup: TuneSetup, storage: str = DEFAULT_STORAGE, out_dir: Path | Non
             plt.close(fig)
             paths.append(p)
     return rows, paths
-
 
 
 def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,

@@ -158,14 +158,15 @@ class QuadraticForm(nn.Module):
         self.b = nn.Parameter(torch.zeros(dim_x, dim_y))
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        sym = 0.5 * (self.s + self.s.t())
-        if y.shape[0] != x.shape[0]:
-            y = y.expand(x.shape[0], -1)
-        return 0.5 * ((x @ sym) * x).sum(-1) + ((y @ self.b.t()) * x).sum(-1)
+        """``x · (½ S x + B y)`` (B,); one observation row is broadcast."""
+        return (x * (0.5 * (x @ self._sym()) + y @ self.b.t())).sum(-1)
 
     def gradient(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """``∇ₓ = S x + B y`` (B, dim_x)."""
-        return x @ (0.5 * (self.s + self.s.t())) + y @ self.b.t()
+        return x @ self._sym() + y @ self.b.t()
+
+    def _sym(self) -> torch.Tensor:
+        return 0.5 * (self.s + self.s.t())
 
 
 class GradientMap(nn.Module):
