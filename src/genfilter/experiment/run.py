@@ -161,6 +161,7 @@ def _check_common(model, flt, n_particles, seed) -> tuple[int, int]:
     seed = check_int(seed, "seed", lo=0)
     if flt.requires_likelihood and not model.has_likelihood:
         raise ValueError(f"filter {flt.name!r} needs a model with log_likelihood; {model.name!r} has none")
+    flt.configure(model.dim_x, model.dim_y, n_particles)   # size-following settings, before any step
     return n_particles, seed
 
 

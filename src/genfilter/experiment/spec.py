@@ -54,6 +54,7 @@ class RunSpec:
         if self.budget is not None and filters.get_class(self.filter).has_budget:
             kw["budget"] = self.budget
         flt = filters.make(self.filter, device=self.device, seed=self.seed, preset=self.preset, **kw)
+        flt.configure(model.dim_x, model.dim_y, self.n_particles)  # the hashed config holds the sized settings
         return model, flt
 
     def config(self, model=None, flt=None) -> dict[str, Any]:

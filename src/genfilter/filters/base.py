@@ -120,6 +120,11 @@ class Filter(abc.ABC):
                          f"{self.where()}, analysis step {self.step}")
         return out
 
+    def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
+        """Resolve settings that follow the problem's size (state dimension, observation dimension,
+        ensemble size); ``run`` calls it before the first step. The baselines have none: a no-op."""
+        return self.params
+
     def where(self) -> str:
         """How messages name this filter."""
         return f"filter {self.name!r}"

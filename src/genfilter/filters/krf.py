@@ -81,6 +81,7 @@ class KRF(LearnedFilter):
     name = "krf"
     Params = KRFParams
     online_iters_per_level = 16
+    sized_widths, sized_length = ("width",), True
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(500, 3000, log=True),
                                "head_width": int_range(8, 64, log=True), "quad_nodes": int_range(4, 16),
                                "smoothing": linear_range(0.0, 0.3), "affine": choice(False, True)},

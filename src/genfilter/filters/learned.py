@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import abc
 import copy
+import dataclasses
+import math
 import hashlib
 import json
 import time
@@ -40,6 +42,7 @@ from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Standardizer", "BUDGET_LEVELS",
+           "sized_settings", "pairs_per_input",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
@@ -87,6 +90,9 @@ class TrainingParams(FilterParams):
     schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
     online_schedule: str = param("constant", choices=("cosine", "constant"),
                                  doc="online learning-rate schedule (cosine: decays to zero within each step)")
+    sizing: str = param("auto", choices=("auto", "fixed"),
+                        doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
+                            "filter's size_rule; fixed: the defaults as written, at every size")
 
     def batch(self, spinup: bool) -> int:
         """Mini-batch size of the spin-up (``True``) or online (``False``) regime."""
@@ -118,6 +124,48 @@ ONLINE_SPACE: dict[str, Dim] = {
     "online_batch_size": int_range(64, 1024, log=True),
     "online_weight_decay": choice(0.0, 1e-3, 1e-2, 1e-1),
 }
+
+
+# The size rule (issue 14). The written defaults were measured on the quadratic model at n = 10, m = 5,
+# N = 10^3 (REFERENCE_N pairs, REFERENCE_N / 15 per network input); there the rule is the identity.
+# Elsewhere it reads only the array sizes: r = (N / (n + m)) / (10^3 / 15), pairs per input, relative.
+REFERENCE_N = 1000
+REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / 15
+PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
+WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1/2, 2] x the default
+WIDTH_CLIP = (0.5, 2.0)
+
+
+def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
+    """The size ratio r of the size rule: N / (n + m) relative to the defaults' 10^3 / 15."""
+    return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
+
+
+def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
+                   widths: tuple[str, ...] = ("width",)) -> dict[str, Any]:
+    """The shared size rule: spin-up length and network widths from the array sizes n, m, N.
+
+    * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
+      batch / 10^3`` passes at the reference size. At N pairs the spin-up makes at most
+      ``P0 · min(1, r)^0.25`` passes, and never more iterations than written: with a batch capped
+      at N, the written count at N = 100 would be 4× the passes of N = 10^3 on a tenth of the
+      pairs, and the map overfits them (Lorenz-63, N = 100, 5 seeds, mean aa-SW2: FMF 6.24 at
+      2000 iterations, 3.71 at 400; KRF 5.83 and 4.18; the EnKF 5.56).
+    * **Widths** scale as ``r^0.3`` within [1/2, 2] x the default: more capacity where there are
+      pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64), less
+      where there are few (n = 30, N = 10^3: width 256 worse than 64).
+
+    Never reads the model's structure, only ``n = dim_x``, ``m = dim_y``, ``N = n_particles``.
+    """
+    r = pairs_per_input(dim_x, dim_y, n_particles)
+    batch = min(base.batch_size, n_particles)
+    passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
+    iters = min(base.spinup_iters, max(1, math.ceil(passes * n_particles / batch)))
+    out: dict[str, Any] = {"spinup_iters": iters}
+    lo, hi = WIDTH_CLIP
+    for name in (w for w in widths if hasattr(base, w)):   # a user's filter may have no width
+        out[name] = max(4, int(round(getattr(base, name) * min(hi, max(lo, r ** WIDTH_EXPONENT)))))
+    return out
 
 
 class Standardizer:
@@ -160,6 +208,33 @@ class LearnedFilter(Filter):
                 raise ValueError(f"{self.name}: give either budget or online_iters, not both")
             overrides["online_iters"] = self.online_iters_per_level * budget
         super().__init__(device=device, seed=seed, params=params, **overrides)
+        # a preset is a complete setting: every field counts as given
+        self.explicit = (frozenset(f.name for f in dataclasses.fields(self.params)) if params is not None
+                         else frozenset(overrides))
+        self.nominal = self.params
+        self.sized_for: tuple[int, int, int] | None = None
+
+    # -- size-following settings ----------------------------------------------------------------
+    @classmethod
+    def size_rule(cls, base: Params, dim_x: int, dim_y: int, n_particles: int) -> dict[str, Any]:
+        """Settings for a problem of state dimension ``dim_x``, observation dimension ``dim_y`` and
+        ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
+        rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths)
+        return {k: v for k, v in rule.items() if k in cls.sized_widths or cls.sized_length}
+
+    # What the rule may set: a filter declares it (a user's filter gets no rule unless it does,
+    # since what its iterations and widths mean is its own).
+    sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
+    sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
+
+    def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
+        """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by
+        override or preset) takes the value of :meth:`size_rule`. Called by ``run`` before the
+        first step (so records hold the resolved settings) and by the first analysis otherwise."""
+        rule = {} if self.nominal.sizing == "fixed" else self.size_rule(self.nominal, dim_x, dim_y, n_particles)
+        self.params = self.nominal.replace(**{k: v for k, v in rule.items() if k not in self.explicit})
+        self.sized_for = (int(dim_x), int(dim_y), int(n_particles))
+        return self.params
 
     # -- shared driver --------------------------------------------------------------------------
     def _reset(self) -> None:
@@ -174,9 +249,11 @@ class LearnedFilter(Filter):
         n, m = x.shape[1], y.shape[1]
         if self.dims is not None and self.dims != (n, m):
             raise ValueError(f"{self.name}: dimensions changed from {self.dims} to {(n, m)}; call reset()")
+        spinup = not self.built
+        if spinup and self.sized_for != (n, m, x.shape[0]):
+            self.configure(n, m, x.shape[0])
         std = Standardizer(x, y)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
-        spinup = not self.built
         p = self.params
         iters = p.spinup_iters if spinup else p.online_iters
         key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None

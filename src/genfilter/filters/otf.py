@@ -58,6 +58,7 @@ class OTF(LearnedFilter):
 
     name = "otf"
     Params = OTFParams
+    sized_widths, sized_length = ("width", "critic_width"), True
     online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(200, 2000, log=True),
                                "map_steps": int_range(1, 8), "critic_lr_ratio": log_range(0.1, 1.0),

@@ -1,0 +1,88 @@
+"""The size rule of the learned filters (``sizing="auto"``): settings follow (n, m, N), and only
+the settings the user did not give.
+
+What these would catch: a rule that is not the identity at the size the defaults were measured
+at (every shipped figure would move), one that overrides an explicit setting or a preset, a run
+record that hashes the written instead of the applied settings, a filter used directly through
+``assimilate`` that never applies the rule, and a rule that reads anything but the array sizes.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import genfilter as gf
+from genfilter.experiment.spec import RunSpec
+from genfilter.filters.learned import pairs_per_input, sized_settings
+
+LEARNED = ("fmf", "sif-ode", "sif-sde", "otf", "krf", "sbf")
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_identity_at_the_reference_size(name):
+    flt = gf.filters.make(name)
+    assert flt.configure(10, 5, 1000) == flt.nominal
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_fewer_pairs_per_input_never_longer_or_wider(name):
+    """Spin-up length and width are monotone in N at fixed (n, m), and in n at fixed N."""
+    sizes = [flt_p for flt_p in (gf.filters.make(name).configure(3, 1, N) for N in (50, 100, 250, 1000, 10_000))]
+    iters = [p.spinup_iters for p in sizes]
+    widths = [p.width for p in sizes]
+    assert iters == sorted(iters) and widths == sorted(widths)
+    by_dim = [gf.filters.make(name).configure(n, n // 2, 1000) for n in (2, 10, 30, 60)]
+    assert [p.width for p in by_dim] == sorted((p.width for p in by_dim), reverse=True)
+    assert by_dim[-1].width >= gf.filters.make(name).nominal.width // 2       # the clip holds
+    assert gf.filters.make(name).configure(1, 1, 10**6).width <= 2 * gf.filters.make(name).nominal.width
+
+
+def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
+    assert gf.filters.make("fmf").configure(3, 1, 100).spinup_iters < 0.3 * 2000
+    assert gf.filters.make("krf").configure(3, 1, 100).spinup_iters < 0.3 * 2000
+    assert gf.filters.make("otf").configure(3, 1, 100).spinup_iters < 0.3 * 500
+    assert gf.filters.make("sbf").configure(3, 1, 100).spinup_iters == 300      # widths only (see SBF)
+    assert gf.filters.make("otf").configure(3, 1, 100).critic_width < 64          # both OTF networks
+
+
+def test_explicit_settings_presets_and_fixed_are_kept():
+    assert gf.filters.make("fmf", width=50).configure(3, 1, 100).width == 50
+    assert gf.filters.make("fmf", spinup_iters=900).configure(3, 1, 100).spinup_iters == 900
+    assert gf.filters.make("fmf", sizing="fixed").configure(3, 1, 100) == gf.filters.make("fmf", sizing="fixed").nominal
+    preset = gf.filters.make("fmf", preset="quadratic-N10000-L0")
+    assert preset.configure(3, 1, 100) == preset.nominal
+    # the budget level sets online_iters explicitly; the rule never touches the online settings
+    assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
+
+
+def test_rule_reads_only_sizes_and_is_reapplied_from_the_written_settings():
+    base = gf.filters.make("krf").nominal
+    assert sized_settings(base, 3, 1, 100) == sized_settings(base, 3, 1, 100)
+    assert pairs_per_input(10, 5, 1000) == pytest.approx(1.0)
+    flt = gf.filters.make("krf")
+    small = flt.configure(3, 1, 100)
+    flt.configure(10, 5, 1000)                   # from the written defaults, not from `small`
+    assert flt.params == flt.nominal and small != flt.nominal
+
+
+def test_direct_assimilate_applies_the_rule():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(100, 3))
+    y = x[:, 2:] + rng.normal(size=(100, 1))
+    flt = gf.filters.make("fmf", spinup_iters=20, seed=0)   # explicit length: a fast test
+    flt.assimilate(x, y, np.zeros(1))
+    assert flt.params.width == gf.filters.make("fmf").configure(3, 1, 100).width < 64
+    assert flt.params.spinup_iters == 20
+
+
+def test_run_records_hash_the_applied_settings():
+    small = RunSpec("lorenz63", "fmf", n_particles=100, seed=0)
+    config = small.config()
+    assert config["params"]["width"] == gf.filters.make("fmf").configure(3, 1, 100).width
+    fixed = RunSpec("lorenz63", "fmf", n_particles=100, seed=0, filter_params={"sizing": "fixed"})
+    assert fixed.config()["params"]["width"] == 64 and fixed.key() != small.key()
+
+
+def test_bad_sizing_value_is_one_line_error():
+    with pytest.raises(ValueError, match="sizing"):
+        gf.filters.make("fmf", sizing="big")
