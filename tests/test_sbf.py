@@ -173,3 +173,26 @@ def test_parameters_validated_and_device_defaults():
     assert (p.steps, p.time_dim, p.time_scale, p.time_max_period) == (20, 16, 20.0, 20.0)
     br = SchrodingerBridge(1, 1, p, device="cpu", gen=torch.Generator().manual_seed(0))
     assert br.K == 20 and torch.equal(br.fwd.embed.freqs, TimeEmbedding(16, 20.0, 20.0).freqs)
+
+
+def test_policies_are_queried_inside_the_box_of_their_training_points():
+    """A chain state beyond the points a policy was fitted on gets the drift at the box's edge, so an
+    outward-growing extrapolation cannot run a particle away (Lorenz-63 at N = 100 went to 72 forecast
+    std in one analysis); inside the box the drift is the network's. Catches a missing or inverted clamp
+    and a box taken from the wrong chain (the box must hold the fitted points of every label)."""
+    p = SBFParams(**{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")})
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    br = SchrodingerBridge(2, 1, p, device="cpu", gen=gen)
+    x0, y0 = torch.randn(200, 2, generator=gen), torch.randn(200, 1, generator=gen)
+    br.train_backward(x0, y0, 20, OptimConfig(lr=1e-2), where="test", step=0)
+    lo, hi = br.box_bwd
+    assert lo.shape == hi.shape == (p.steps, 2) and bool((lo < hi).all())
+    assert float(hi.max()) < 10.0
+    net, y = br.sampler(False), y0[:1]
+    far = torch.tensor([[100.0, -100.0]])
+    edge = torch.stack([hi[3, 0], lo[3, 1]])[None]
+    inside = 0.5 * (lo[3] + hi[3])[None]
+    with torch.no_grad():
+        assert torch.equal(br._query(net, br.box_bwd, far, y, 3), net(edge, y, br.labels[3]))
+        assert torch.equal(br._query(net, br.box_bwd, inside, y, 3), net(inside, y, br.labels[3]))

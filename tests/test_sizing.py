@@ -43,6 +43,11 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("otf").configure(3, 1, 100).spinup_iters < 0.3 * 500
     assert gf.filters.make("sbf").configure(3, 1, 100).spinup_iters == 300      # widths only (see SBF)
     assert gf.filters.make("otf").configure(3, 1, 100).critic_width < 64          # both OTF networks
+    # online passes per step as at N = 10^3: the batch shrinks with N, the budget's iterations stay
+    assert gf.filters.make("fmf").configure(3, 1, 100).online_batch_size == 26
+    assert gf.filters.make("fmf").configure(3, 1, 500).online_batch_size == 128
+    assert gf.filters.make("fmf").configure(3, 1, 5000).online_batch_size == 0      # the written batch
+    assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
 
 
 def test_explicit_settings_presets_and_fixed_are_kept():

@@ -143,7 +143,7 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
 
 def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
                    widths: tuple[str, ...] = ("width",)) -> dict[str, Any]:
-    """The shared size rule: spin-up length and network widths from the array sizes n, m, N.
+    """The shared size rule: training length and network widths from the array sizes n, m, N.
 
     * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
       batch / 10^3`` passes at the reference size. At N pairs the spin-up makes at most
@@ -151,6 +151,11 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       at N, the written count at N = 100 would be 4× the passes of N = 10^3 on a tenth of the
       pairs, and the map overfits them (Lorenz-63, N = 100, 5 seeds, mean aa-SW2: FMF 6.24 at
       2000 iterations, 3.71 at 400; KRF 5.83 and 4.18; the EnKF 5.56).
+    * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
+      online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
+      iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
+      iteration (Lorenz-63, N = 100, mean aa-SW2: OTF 5.19 at the written batch, 3.87 at 26;
+      FMF 2.88 and 2.57).
     * **Widths** scale as ``r^0.3`` within [1/2, 2] x the default: more capacity where there are
       pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64), less
       where there are few (n = 30, N = 10^3: width 256 worse than 64).
@@ -162,6 +167,9 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
     iters = min(base.spinup_iters, max(1, math.ceil(passes * n_particles / batch)))
     out: dict[str, Any] = {"spinup_iters": iters}
+    if n_particles < REFERENCE_N:
+        online = base.online_batch_size or base.batch_size
+        out["online_batch_size"] = max(4, int(round(min(online, REFERENCE_N) * n_particles / REFERENCE_N)))
     lo, hi = WIDTH_CLIP
     for name in (w for w in widths if hasattr(base, w)):   # a user's filter may have no width
         out[name] = max(4, int(round(getattr(base, name) * min(hi, max(lo, r ** WIDTH_EXPONENT)))))
@@ -222,10 +230,11 @@ class LearnedFilter(Filter):
         rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths)
         return {k: v for k, v in rule.items() if k in cls.sized_widths or cls.sized_length}
 
+
     # What the rule may set: a filter declares it (a user's filter gets no rule unless it does,
     # since what its iterations and widths mean is its own).
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
-    sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
+    sized_length: ClassVar[bool] = False           # whether it sets spinup_iters and online_batch_size
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
         """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by

@@ -108,6 +108,10 @@ class SchrodingerBridge:
         self.exact_div = dim_x <= p.exact_div_max_dim
         self.trained_fwd = False   # Z is still identically zero: its simulation needs no net
         self.trained_bwd = False
+        # per label j, the box [lo, hi] (K, n) of the points each policy was last fitted on; a
+        # policy is evaluated at the state clamped to it (see _query)
+        self.box_fwd: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.box_bwd: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def sampler(self, forward: bool) -> nn.Module:
         """The weights used to simulate: EMA copies when enabled."""
@@ -120,13 +124,30 @@ class SchrodingerBridge:
         noise = torch.randn(x.shape, generator=self.gen, device=self.device)
         return x + (self.g * dt) * z + (self.g * dt ** 0.5) * noise
 
+    def _query(self, net: nn.Module, box, x: torch.Tensor, y: torch.Tensor, j: int) -> torch.Tensor:
+        """The policy's drift at label j, evaluated at ``x`` clamped to the box of its training points.
+
+        Inside the box nothing changes. Outside, a network's extrapolation can point outwards and
+        grow with the distance, and a chain that strays there runs away: Lorenz-63, N = 100, a
+        particle at 1.6 forecast std went to 72 in one analysis, its drift growing from 2 to 490
+        (seed 2, step 3). Clamped, the drift stays within the values it was trained on.
+        """
+        if box is not None:
+            x = torch.maximum(torch.minimum(x, box[1][j]), box[0][j])
+        return net(x, y, self.labels[j])
+
+    @staticmethod
+    def _box(pts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-label coordinate-wise range (K, n) of query points (K, M, n)."""
+        return pts.amin(1), pts.amax(1)
+
     @torch.no_grad()
     def simulate_forward(self, x0: torch.Tensor, y: torch.Tensor):
         """Forward chain from ``x0`` (tau = 0): states (K+1, M, n) and drifts Z(s_j, X_j) (K, M, n)."""
         net = self.sampler(True)
         xs, zs, x = [x0], [], x0
         for j in range(self.K):
-            z = net(x, y, self.labels[j]) if self.trained_fwd else torch.zeros_like(x)
+            z = self._query(net, self.box_fwd, x, y, j) if self.trained_fwd else torch.zeros_like(x)
             x = self._step(x, z, j)
             xs.append(x)
             zs.append(z)
@@ -140,7 +161,7 @@ class SchrodingerBridge:
         xs, zs, x = [None] * (self.K + 1), [None] * self.K, x1
         xs[self.K] = x1
         for j in reversed(range(self.K)):
-            z = net(x, y, self.labels[j])
+            z = self._query(net, self.box_bwd, x, y, j)
             x = self._step(x, z, j)
             xs[j], zs[j] = x, z
         return torch.stack(xs), torch.stack(zs)
@@ -172,7 +193,7 @@ class SchrodingerBridge:
         # Ẑ(s_j, ·) is queried at X_{j+1}
         losses = self._fit_policy(self.bwd, self.ema_bwd, xs[1:], zs, y0, iters, cfg,
                                   where=where + " (backward policy)", step=step)
-        self.trained_bwd = True
+        self.trained_bwd, self.box_bwd = True, self._box(xs[1:])
         return losses
 
     def train_forward(self, x1: torch.Tensor, y1: torch.Tensor, iters: int, cfg: OptimConfig, *,
@@ -184,7 +205,7 @@ class SchrodingerBridge:
         # Z(s_j, ·) is queried at X_j
         losses = self._fit_policy(self.fwd, self.ema_fwd, xs[:-1], zs, y1, iters, cfg,
                                   where=where + " (forward policy)", step=step)
-        self.trained_fwd = True
+        self.trained_fwd, self.box_fwd = True, self._box(xs[:-1])
         return losses
 
     def _fit_policy(self, net, ema, pts, zs, y, iters, cfg, *, where: str, step: int) -> list[float]:
