@@ -33,8 +33,9 @@ def test_fewer_pairs_per_input_never_longer_or_wider(name):
     assert iters == sorted(iters) and widths == sorted(widths)
     by_dim = [gf.filters.make(name).configure(n, n // 2, 1000) for n in (2, 10, 30, 60)]
     assert [p.width for p in by_dim] == sorted((p.width for p in by_dim), reverse=True)
-    assert by_dim[-1].width >= gf.filters.make(name).nominal.width // 2       # the clip holds
-    assert gf.filters.make(name).configure(1, 1, 10**6).width <= 2 * gf.filters.make(name).nominal.width
+    written = gf.filters.make(name).nominal.width
+    assert by_dim[-1].width == written                    # never narrower than written (n = 30 test)
+    assert gf.filters.make(name).configure(1, 1, 10**6).width == 2 * written        # at most 2x
 
 
 def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
@@ -42,7 +43,7 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("krf").configure(3, 1, 100).spinup_iters < 0.3 * 2000
     assert gf.filters.make("otf").configure(3, 1, 100).spinup_iters < 0.3 * 500
     assert gf.filters.make("sbf").configure(3, 1, 100).spinup_iters == 300      # widths only (see SBF)
-    assert gf.filters.make("otf").configure(3, 1, 100).critic_width < 64          # both OTF networks
+    assert gf.filters.make("otf").configure(3, 1, 10_000).critic_width > 64       # both OTF networks
     # online passes per step as at N = 10^3: the batch shrinks with N, the budget's iterations stay
     assert gf.filters.make("fmf").configure(3, 1, 100).online_batch_size == 26
     assert gf.filters.make("fmf").configure(3, 1, 500).online_batch_size == 128
@@ -76,16 +77,16 @@ def test_direct_assimilate_applies_the_rule():
     y = x[:, 2:] + rng.normal(size=(100, 1))
     flt = gf.filters.make("fmf", spinup_iters=20, seed=0)   # explicit length: a fast test
     flt.assimilate(x, y, np.zeros(1))
-    assert flt.params.width == gf.filters.make("fmf").configure(3, 1, 100).width < 64
+    assert flt.params.online_batch_size == gf.filters.make("fmf").configure(3, 1, 100).online_batch_size == 26
     assert flt.params.spinup_iters == 20
 
 
 def test_run_records_hash_the_applied_settings():
     small = RunSpec("lorenz63", "fmf", n_particles=100, seed=0)
     config = small.config()
-    assert config["params"]["width"] == gf.filters.make("fmf").configure(3, 1, 100).width
+    assert config["params"]["spinup_iters"] == gf.filters.make("fmf").configure(3, 1, 100).spinup_iters < 2000
     fixed = RunSpec("lorenz63", "fmf", n_particles=100, seed=0, filter_params={"sizing": "fixed"})
-    assert fixed.config()["params"]["width"] == 64 and fixed.key() != small.key()
+    assert fixed.config()["params"]["spinup_iters"] == 2000 and fixed.key() != small.key()
 
 
 def test_bad_sizing_value_is_one_line_error():

@@ -132,8 +132,8 @@ ONLINE_SPACE: dict[str, Dim] = {
 REFERENCE_N = 1000
 REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / 15
 PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
-WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1/2, 2] x the default
-WIDTH_CLIP = (0.5, 2.0)
+WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1, 2] x the default
+WIDTH_CLIP = (1.0, 2.0)
 
 
 def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
@@ -156,9 +156,10 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
       iteration (Lorenz-63, N = 100, mean aa-SW2: OTF 5.19 at the written batch, 3.87 at 26;
       FMF 2.88 and 2.57).
-    * **Widths** scale as ``r^0.3`` within [1/2, 2] x the default: more capacity where there are
-      pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64), less
-      where there are few (n = 30, N = 10^3: width 256 worse than 64).
+    * **Widths** grow as ``r^0.3`` above r = 1, up to 2x the default: more capacity where there
+      are pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64).
+      They never shrink below the default: at n = 30, N = 10^3 (r = 1/3) FMF at width 46 had twice
+      the aa-SW2 of width 64 (1.96 against 1.07, EnKF 0.94), and 256 was worse as well.
 
     Never reads the model's structure, only ``n = dim_x``, ``m = dim_y``, ``N = n_particles``.
     """
