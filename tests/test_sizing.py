@@ -48,6 +48,8 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("fmf").configure(3, 1, 100).online_batch_size == 26
     assert gf.filters.make("fmf").configure(3, 1, 500).online_batch_size == 128
     assert gf.filters.make("fmf").configure(3, 1, 5000).online_batch_size == 0      # the written batch
+    assert gf.filters.make("otf").configure(3, 1, 100).online_batch_size == 0       # OTF, KRF keep theirs
+    assert gf.filters.make("krf").configure(3, 1, 100).online_batch_size == 0
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
 
 

@@ -154,7 +154,7 @@ class InterpolantFilter(LearnedFilter):
 
     Params = InterpolantParams
     online_iters_per_level = 16
-    sized_widths, sized_length = ("width",), True
+    sized_widths, sized_length, sized_online = ("width",), True, True
     search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
                                "time_scale": log_range(2.0, 100.0)},
                     "stage2": ONLINE_SPACE}

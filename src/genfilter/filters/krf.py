@@ -81,7 +81,8 @@ class KRF(LearnedFilter):
     name = "krf"
     Params = KRFParams
     online_iters_per_level = 16
-    sized_widths, sized_length = ("width",), True
+    # a smaller online batch did not help KRF (Lorenz-63, N = 250: 3.25 against 2.48): it keeps its own
+    sized_widths, sized_length, sized_online = ("width",), True, False
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(500, 3000, log=True),
                                "head_width": int_range(8, 64, log=True), "quad_nodes": int_range(4, 16),
                                "smoothing": linear_range(0.0, 0.3), "affine": choice(False, True)},

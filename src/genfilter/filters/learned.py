@@ -154,8 +154,9 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
       online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
-      iteration (Lorenz-63, N = 100, mean aa-SW2: OTF 5.19 at the written batch, 3.87 at 26;
-      FMF 2.88 and 2.57).
+      iteration (Lorenz-63, N = 100, mean aa-SW2: FMF 2.88 at the written batch, 2.57 at 26).
+      Applied by FMF and SIF; OTF and KRF keep their batch (N = 250: OTF 5.40 against 3.80, KRF
+      3.25 against 2.48).
     * **Widths** grow as ``r^0.3`` above r = 1, up to 2x the default: more capacity where there
       are pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64).
       They never shrink below the default: at n = 30, N = 10^3 (r = 1/3) FMF at width 46 had twice
@@ -229,13 +230,16 @@ class LearnedFilter(Filter):
         """Settings for a problem of state dimension ``dim_x``, observation dimension ``dim_y`` and
         ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
         rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths)
-        return {k: v for k, v in rule.items() if k in cls.sized_widths or cls.sized_length}
+        keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
+            | ({"online_batch_size"} if cls.sized_online else set())
+        return {k: v for k, v in rule.items() if k in keep}
 
 
     # What the rule may set: a filter declares it (a user's filter gets no rule unless it does,
     # since what its iterations and widths mean is its own).
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
-    sized_length: ClassVar[bool] = False           # whether it sets spinup_iters and online_batch_size
+    sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
+    sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
         """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by

@@ -237,7 +237,7 @@ class SBF(LearnedFilter):
     online_iters_per_level: ClassVar[int] = 16
     # the spin-up's IPF stages need their iterations at every N (each trains on fresh simulated
     # trajectories, so the pairs are not refitted as a regression's are): the size rule sets widths only
-    sized_widths, sized_length = ("width",), False
+    sized_widths, sized_length, sized_online = ("width",), False, False
     search_space = {"stage1": {**TRAINING_SPACE, "batch_size": int_range(16, 128, log=True),
                                "spinup_iters": int_range(100, 600, log=True), "spinup_stages": int_range(2, 6),
                                "steps": int_range(10, 40), "g": log_range(0.3, 3.0)},
