@@ -65,7 +65,8 @@ def test_explicit_settings_presets_and_fixed_are_kept():
 
 def test_rule_reads_only_sizes_and_is_reapplied_from_the_written_settings():
     base = gf.filters.make("krf").nominal
-    assert sized_settings(base, 3, 1, 100) == sized_settings(base, 3, 1, 100)
+    # only the sizes enter, and the dimensions only through n + m (the network's inputs)
+    assert sized_settings(base, 3, 1, 100) == sized_settings(base, 2, 2, 100) != sized_settings(base, 3, 1, 200)
     assert pairs_per_input(10, 5, 1000) == pytest.approx(1.0)
     flt = gf.filters.make("krf")
     small = flt.configure(3, 1, 100)

@@ -222,7 +222,6 @@ class LearnedFilter(Filter):
         self.explicit = (frozenset(f.name for f in dataclasses.fields(self.params)) if params is not None
                          else frozenset(overrides))
         self.nominal = self.params
-        self.sized_for: tuple[int, int, int] | None = None
 
     # -- size-following settings ----------------------------------------------------------------
     @classmethod
@@ -233,7 +232,6 @@ class LearnedFilter(Filter):
         keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
             | ({"online_batch_size"} if cls.sized_online else set())
         return {k: v for k, v in rule.items() if k in keep}
-
 
     # What the rule may set: a filter declares it (a user's filter gets no rule unless it does,
     # since what its iterations and widths mean is its own).
@@ -247,7 +245,6 @@ class LearnedFilter(Filter):
         first step (so records hold the resolved settings) and by the first analysis otherwise."""
         rule = {} if self.nominal.sizing == "fixed" else self.size_rule(self.nominal, dim_x, dim_y, n_particles)
         self.params = self.nominal.replace(**{k: v for k, v in rule.items() if k not in self.explicit})
-        self.sized_for = (int(dim_x), int(dim_y), int(n_particles))
         return self.params
 
     # -- shared driver --------------------------------------------------------------------------
@@ -264,7 +261,7 @@ class LearnedFilter(Filter):
         if self.dims is not None and self.dims != (n, m):
             raise ValueError(f"{self.name}: dimensions changed from {self.dims} to {(n, m)}; call reset()")
         spinup = not self.built
-        if spinup and self.sized_for != (n, m, x.shape[0]):
+        if spinup:   # from the written settings: the same result as run's own call, or the data's size
             self.configure(n, m, x.shape[0])
         std = Standardizer(x, y)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))

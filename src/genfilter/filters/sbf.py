@@ -133,7 +133,7 @@ class SchrodingerBridge:
         (seed 2, step 3). Clamped, the drift stays within the values it was trained on.
         """
         if box is not None:
-            x = torch.maximum(torch.minimum(x, box[1][j]), box[0][j])
+            x = x.clamp(box[0][j], box[1][j])
         return net(x, y, self.labels[j])
 
     @staticmethod
