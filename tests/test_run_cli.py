@@ -196,6 +196,33 @@ def test_cli_bench_writes_the_design_json(tmp_path):
 
 
 
+def test_cli_bench_dims_reports_each_dimension_and_the_cost_slope(tmp_path, capsys):
+    """bench --dims: one summary row per (filter, n, N), each the mean of that dimension's runs only,
+    a log-log slope of online s/step against n that matches the rows, and the figure beside the JSON
+    (catches rows that pool the dimensions, or a slope taken from the wrong figure)."""
+    path = tmp_path / "b.json"
+    assert main(["bench", "--filters", "sir", "--sizes", "200", "--dims", "2,4", "--steps", "3",
+                 "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    assert rep["config"]["dims"] == [2, 4]
+    rows = {(r["filter"], r["dim"]): r for r in rep["summary"]}
+    assert set(rows) == {(f, d) for f in ("enkf", "sir") for d in (2, 4)}
+    for (name, d), r in rows.items():
+        runs = [x for x in rep["runs"] if x["filter"] == name and x["spec"]["model_params"]["dim"] == d]
+        assert len(runs) == 1 and r["error"] == pytest.approx(runs[0]["summary"]["error"])
+    for s in rep["scaling"]:
+        a, b = rows[(s["filter"], 2)]["online_seconds"], rows[(s["filter"], 4)]["online_seconds"]
+        assert s["vs_dim"]["200"] == pytest.approx(np.log(b / a) / np.log(2.0))
+    assert (tmp_path / "b-dims-N200.png").stat().st_size > 0
+    out = capsys.readouterr().out
+    assert "n=2, N=200" in out and "n=4, N=200" in out and "slope" in out
+
+
+def test_cli_bench_dims_needs_a_model_with_a_dimension(capsys):
+    assert main(["bench", "--model", "lorenz63", "--dims", "2,4", "--filters", "enkf"]) == 2
+    assert "--dims needs a model with a dimension" in capsys.readouterr().err
+
+
 def test_cli_bench_runs_on_the_linear_gaussian_model(tmp_path):
     """bench --model linear-gaussian: the runs are on that model with its sizes (scored against the exact
     Kalman posterior), and the JSON says so; the EnKF there is near the floor (catches a bench that

@@ -225,17 +225,13 @@ def cmd_compare(args) -> int:
 
 def cmd_bench(args) -> int:
     from ._console import table, warn
-    from .experiment.bench import bench_report, bench_specs
+    from .experiment.bench import DIM_MODELS, bench_report, bench_specs
 
     names = _filters(args.filters)
-    sizes = []
-    for s in args.sizes.split(","):
-        try:
-            sizes.append(int(s))
-        except ValueError:
-            raise UsageError(f"--sizes expects comma-separated integers, got {args.sizes!r}") from None
-    if not sizes or min(sizes) < 2:
-        raise UsageError(f"--sizes must be integers >= 2, got {args.sizes!r}")
+    sizes = _int_list(args.sizes, "--sizes", 2)
+    dims = _int_list(args.dims, "--dims", 1) if args.dims else None
+    if dims is not None and args.model not in DIM_MODELS:
+        raise UsageError(f"--dims needs a model with a dimension ({', '.join(DIM_MODELS)}), not {args.model!r}")
     path = Path(args.json)
     if path.is_dir():
         raise UsageError(f"--json {str(path)!r} is a folder; give a file name")
@@ -245,19 +241,61 @@ def cmd_bench(args) -> int:
     mparams = {"obs_dim": args.obs_dim} if args.obs_dim is not None else {}
     specs = bench_specs(names, sizes, dim=args.dim, n_steps=args.steps, seeds=args.seeds, device=args.device,
                         budget=args.budget, analysis_only=args.analysis_only, filter_params=sets,
-                        model=args.model, model_params=mparams)
+                        model=args.model, model_params=mparams, dims=dims)
     specs = _with_preset(specs, args.preset)
     records = _run_driver(specs, out, args, keep=False)
     report = bench_report(records, sizes, names, dim=args.dim, n_steps=args.steps, seeds=args.seeds,
                           device=args.device, budget=args.budget, analysis_only=args.analysis_only,
-                          model=args.model, model_params=specs[0].model_params if specs else {})
+                          model=args.model, model_params=specs[0].model_params if specs else {}, dims=dims)
     summary = report["summary"]
     path.write_text(json.dumps(report, indent=1, default=str))
-    for n in sizes:
-        table([r for r in summary if r["N"] == n],
-              f"bench: {args.model} n={args.dim}, N={n}, {args.seeds} seed(s); paper e/f = the paper code's protocol")
+    for d in (dims or [args.dim if args.model in DIM_MODELS else None]):
+        for n in sizes:
+            where = f"n={d}, " if d is not None else ""
+            table([r for r in summary if r["N"] == n and r.get("dim", d) == d],
+                  f"bench: {args.model} {where}N={n}, {args.seeds} seed(s); paper e/f = the paper code's protocol")
+    if dims:
+        _bench_against_dim(report, path)
     warn(f"benchmark written to {path}")
     return 1 if any(r["status"] != "ok" for r in records) else 0
+
+
+def _int_list(text: str, flag: str, lo: int) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise UsageError(f"{flag} expects comma-separated integers, got {text!r}") from None
+    if not values or min(values) < lo:
+        raise UsageError(f"{flag} must be integers >= {lo}, got {text!r}")
+    return values
+
+
+def _bench_against_dim(report: dict, path: Path) -> None:
+    """``bench --dims``: error/floor and online s/step against n (one table per N), the cost slopes,
+    and the figure of aa-SW2 against n beside the JSON."""
+    from . import plots
+    from ._console import plain_table, warn
+
+    rows = [r for r in report["summary"] if r.get("status") == "ok"]
+    for n in report["config"]["sizes"]:
+        mine = [r for r in rows if r["N"] == n]
+        dims = sorted({r["dim"] for r in mine})
+        for key, label in (("ratio", "error/floor"), ("online_seconds", "online s/step")):
+            cells = {}
+            for r in mine:
+                cells.setdefault(r["filter"], {"filter": r["filter"]})[f"n={r['dim']}"] = r[key]
+            plain_table([{"filter": c["filter"], **{f"n={d}": c.get(f"n={d}") for d in dims}} for c in cells.values()],
+                        f"{label}, N={n}")
+        fig_rows = [{"filter": r["filter"], "x": r["dim"], "error": r["error"], "error_sem": None, "floor": r["floor"],
+                     "seeds": r["seeds"], "level": None} for r in mine]
+        if fig_rows:
+            fig = plots.sweep_figure(fig_rows, path.with_name(f"{path.stem}-dims-N{n}.png"), x="x",
+                                     xlabel="state dimension n", title=f"bench: aa-SW2 against n, N = {n}")
+            warn(f"wrote {fig}")
+    slopes = [{"filter": s["filter"], **{f"slope vs n (N={k})": v for k, v in s["vs_dim"].items()}}
+              for s in report["scaling"] if s["vs_dim"]]
+    if slopes:
+        plain_table(slopes, "online s/step ∝ n^slope")
 
 
 def cmd_sweep(args) -> int:
@@ -455,6 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--filters", default="all")
     p.add_argument("--sizes", default="1000,10000", help="ensemble sizes, comma-separated")
     p.add_argument("--dim", type=_at_least(2, "dim"), default=10)
+    p.add_argument("--dims", default=None, metavar="N1,N2,...",
+                   help="several state dimensions: error/floor and online s/step against n, with their log-log slope")
     p.add_argument("--steps", type=_at_least(1, "steps"), default=20)
     p.add_argument("--seeds", type=_at_least(1, "seeds"), default=1, help="number of seeds (truths) to average over")
     p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (default: each filter's own)")

@@ -9,6 +9,10 @@ also given as ratios to the EnKF measured in the same run. With ``analysis_only`
 also runs with ``prior="reference"`` (every forecast starts from reference draws, see
 :func:`genfilter.run`): its ``analysis_ratio`` is the error/floor of the analysis map alone.
 
+With several dimensions (``dims``, ``bench --dims 2,10,30``) every row also carries its ``dim``,
+and ``scaling`` gives, per filter, the log-log slope of online seconds per step against n (at each
+N) and against N (at each n): how the cost grows with the problem's size.
+
 The runs go through the one driver (:func:`genfilter.experiment.driver.run_specs`); this module
 only declares them and aggregates their records.
 """
@@ -25,7 +29,7 @@ from .driver import run_specs
 from .spec import RunSpec
 from .store import ResultStore
 
-__all__ = ["bench_specs", "run_bench", "bench_report", "summarise", "PAPER_CODE"]
+__all__ = ["bench_specs", "run_bench", "bench_report", "summarise", "cost_slopes", "PAPER_CODE"]
 
 # The paper's own code on 2 CPU cores, N = 10^3, budget level 4 (DESIGN §9; notes/reference_impl.md §5)
 PAPER_CODE = {
@@ -35,28 +39,39 @@ PAPER_CODE = {
 }
 
 
+DIM_MODELS = ("quadratic", "linear-gaussian")   # the models whose state dimension is a parameter
+
+
 def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, n_steps: int = 20, seeds: int = 1,
                 device: str = "cpu", budget: int | None = None, analysis_only: bool = False,
                 filter_params: dict[str, dict] | None = None, model: str = "quadratic",
-                model_params: dict | None = None) -> list[RunSpec]:
-    """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x N x seed, on
-    the quadratic model of dimension ``dim`` unless ``model``/``model_params`` say otherwise
-    (``linear-gaussian`` has the exact Kalman posterior as its reference)."""
-    mparams = {"dim": dim, **(model_params or {})} if model in ("quadratic", "linear-gaussian") else dict(model_params or {})
+                model_params: dict | None = None, dims: Sequence[int] | None = None) -> list[RunSpec]:
+    """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x n x N x seed, on
+    the quadratic model of dimension ``dim`` (or of each of ``dims``) unless ``model``/``model_params``
+    say otherwise (``linear-gaussian`` has the exact Kalman posterior as its reference)."""
+    if dims is not None and model not in DIM_MODELS:
+        raise ValueError(f"bench: several dimensions need a model with a dimension parameter {DIM_MODELS}, "
+                         f"not {model!r}")
     filters = list(filters)
     if "enkf" not in filters:
         filters = ["enkf"] + filters
     specs = []
-    for n in sizes:
-        for name in filters:
-            for s in range(seeds):
-                kw = dict(model=model, filter=name, n_particles=int(n), n_steps=n_steps, seed=s,
-                          model_params=dict(mparams), filter_params=dict((filter_params or {}).get(name, {})),
-                          budget=budget, device=device, tag="bench")
-                specs.append(RunSpec(**kw))
-                if analysis_only and n <= 4000:   # the reference's joint sample holds 4000 draws
-                    specs.append(RunSpec(**kw, prior="reference"))
+    for d in (dims if dims is not None else [dim]):
+        mparams = {"dim": int(d), **(model_params or {})} if model in DIM_MODELS else dict(model_params or {})
+        for n in sizes:
+            for name in filters:
+                for s in range(seeds):
+                    kw = dict(model=model, filter=name, n_particles=int(n), n_steps=n_steps, seed=s,
+                              model_params=dict(mparams), filter_params=dict((filter_params or {}).get(name, {})),
+                              budget=budget, device=device, tag="bench")
+                    specs.append(RunSpec(**kw))
+                    if analysis_only and n <= 4000:   # the reference's joint sample holds 4000 draws
+                        specs.append(RunSpec(**kw, prior="reference"))
     return specs
+
+
+def _dim_of(record: dict) -> int | None:
+    return record.get("spec", {}).get("model_params", {}).get("dim")
 
 
 def _sem(values) -> float | None:
@@ -65,8 +80,19 @@ def _sem(values) -> float | None:
 
 
 def summarise(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str]) -> list[dict[str, Any]]:
-    """One row per (filter, N): means over seeds, the paper-protocol ratio with its standard error,
-    the EnKF timing ratio and the speed-up over the paper code's figures."""
+    """One row per (filter, N), or per (filter, n, N) where the records hold several dimensions
+    (the rows then carry ``dim``): means over seeds, the paper-protocol ratio with its standard
+    error, the EnKF timing ratio and the speed-up over the paper code's figures."""
+    dims = sorted({d for d in map(_dim_of, records) if d is not None})
+    if len(dims) <= 1:
+        return _summarise_one(records, sizes, filters)
+    rows = []
+    for d in dims:
+        rows += [{"dim": d, **row} for row in _summarise_one([r for r in records if _dim_of(r) == d], sizes, filters)]
+    return rows
+
+
+def _summarise_one(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str]) -> list[dict[str, Any]]:
     cycle = [r for r in records if r.get("spec", {}).get("prior", "filter") == "filter"]
     analysis = [r for r in records if r.get("spec", {}).get("prior") == "reference" and r["status"] == "ok"]
     rows = []
@@ -96,27 +122,63 @@ def summarise(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[s
     return rows
 
 
+def _slope(xs: Sequence[float], ys: Sequence[float]) -> float | None:
+    """Least-squares slope of log y against log x (None with fewer than two usable points)."""
+    pts = [(np.log(x), np.log(y)) for x, y in zip(xs, ys) if x > 0 and y is not None and y > 0 and np.isfinite(y)]
+    if len(pts) < 2 or len({p[0] for p in pts}) < 2:
+        return None
+    lx, ly = np.array(pts).T
+    return float(np.polyfit(lx, ly, 1)[0])
+
+
+def cost_slopes(rows: Sequence[dict]) -> list[dict[str, Any]]:
+    """Per filter: the log-log slope of online seconds per step against n at each N (``vs_dim``)
+    and against N at each n (``vs_N``); a slope of 1 is linear growth. Only the pairs with at least
+    two points appear."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    out = []
+    for name in dict.fromkeys(r["filter"] for r in ok):
+        mine = [r for r in ok if r["filter"] == name]
+        vs_dim, vs_n = {}, {}
+        for n in sorted({r["N"] for r in mine}):
+            pts = sorted((r["dim"], r["online_seconds"]) for r in mine if r["N"] == n and "dim" in r)
+            if (s := _slope(*zip(*pts)) if pts else None) is not None:
+                vs_dim[n] = s
+        for d in sorted({r.get("dim") for r in mine}, key=lambda v: (v is None, v)):
+            pts = sorted((r["N"], r["online_seconds"]) for r in mine if r.get("dim") == d)
+            if (s := _slope(*zip(*pts)) if pts else None) is not None:
+                vs_n[d] = s
+        if vs_dim or vs_n:
+            out.append({"filter": name, "vs_dim": vs_dim, "vs_N": vs_n})
+    return out
+
+
 def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, dim: int = 10, n_steps: int = 20,
               seeds: int = 1, device: str = "cpu", threads: int | None = None, budget: int | None = None,
               analysis_only: bool = False, store: ResultStore | None = None, workers: int = 1,
-              filter_params: dict[str, dict] | None = None, progress: Callable | None = None) -> dict[str, Any]:
+              filter_params: dict[str, dict] | None = None, progress: Callable | None = None,
+              dims: Sequence[int] | None = None) -> dict[str, Any]:
     """Run the benchmark and return the report written by ``genfilter bench --json``."""
     specs = bench_specs(filters, sizes, dim=dim, n_steps=n_steps, seeds=seeds, device=device, budget=budget,
-                        analysis_only=analysis_only, filter_params=filter_params)
+                        analysis_only=analysis_only, filter_params=filter_params, dims=dims)
     records = run_specs(specs, store, workers=workers, threads=threads, progress=progress)
     return bench_report(records, sizes, filters, dim=dim, n_steps=n_steps, seeds=seeds, device=device,
-                        budget=budget, analysis_only=analysis_only)
+                        budget=budget, analysis_only=analysis_only, dims=dims)
 
 
 def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str], *, dim: int, n_steps: int,
                  seeds: int, device: str, budget: int | None, analysis_only: bool,
-                 model: str = "quadratic", model_params: dict | None = None) -> dict[str, Any]:
-    """The JSON report of a benchmark's records: machine, configuration, summary rows and the runs."""
+                 model: str = "quadratic", model_params: dict | None = None,
+                 dims: Sequence[int] | None = None) -> dict[str, Any]:
+    """The JSON report of a benchmark's records: machine, configuration, summary rows, the cost
+    slopes (:func:`cost_slopes`) and the runs."""
     import torch
 
     plain = [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")} for r in records]
+    summary = summarise(records, sizes, filters)
     return {"machine": {"platform": platform.platform(), "python": sys.version.split()[0], "torch": torch.__version__,
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
-            "config": {"model": model, "model_params": model_params or {}, "dim": dim, "n_steps": n_steps, "sizes": list(sizes), "seeds": seeds,
-                       "budget": budget, "analysis_only": analysis_only},
-            "paper_code": PAPER_CODE, "summary": summarise(records, sizes, filters), "runs": plain}
+            "config": {"model": model, "model_params": model_params or {}, "dim": dim,
+                       "dims": list(dims) if dims is not None else None, "n_steps": n_steps,
+                       "sizes": list(sizes), "seeds": seeds, "budget": budget, "analysis_only": analysis_only},
+            "paper_code": PAPER_CODE, "summary": summary, "scaling": cost_slopes(summary), "runs": plain}
