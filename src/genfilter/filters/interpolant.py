@@ -44,7 +44,8 @@ from torch import nn
 from .. import nn as gnn
 from ..integrate import odeint, sdeint
 from ..params import int_range, linear_range, log_range, param
-from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TimeParams, TrainingParams
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
+                      TrainingParams)
 
 __all__ = [
     "FMF",
@@ -73,7 +74,7 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
 
 
 @dataclass(frozen=True, kw_only=True)
-class InterpolantParams(NetParams, TimeParams, TrainingParams):
+class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
 
     owner = "interpolant"
@@ -155,6 +156,7 @@ class InterpolantFilter(LearnedFilter):
     Params = InterpolantParams
     online_iters_per_level = 16
     sized_widths, sized_length, sized_online = ("width",), True, True
+    VALIDATION_DRAWS = 512   # rows of the held-out loss (its pairs repeated with fixed draws)
     search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
                                "time_scale": log_range(2.0, 100.0)},
                     "stage2": ONLINE_SPACE}
@@ -169,39 +171,61 @@ class InterpolantFilter(LearnedFilter):
         p = self.params
         return p.eps > 0 and (p.denoiser_weight > 0 or p.lam > 0)
 
+    def _draws(self, x1: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The random part of one loss evaluation: times τ, the interpolant noise z and the
+        smoothed targets (kernel smoothing keeps each coordinate's mean and variance)."""
+        p = self.params
+        delta, h = p.tau_clip, p.smoothing
+        tau = delta + (1 - 2 * delta) * torch.rand(x1.shape[0], 1, generator=self.gen, device=self.device)
+        # Z is drawn for every member (also ε = 0), so that at a fixed seed the random stream,
+        # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
+        z = torch.randn(x1.shape, generator=self.gen, device=self.device)
+        if h > 0:
+            x1 = math.sqrt(1.0 - h * h) * x1 + h * torch.randn(x1.shape, generator=self.gen, device=self.device)
+        return x1, x0, tau, z
+
+    def _loss(self, net, yb: torch.Tensor, x1: torch.Tensor, x0: torch.Tensor, tau: torch.Tensor,
+              z: torch.Tensor) -> torch.Tensor:
+        """The interpolant regression loss: velocity b (and denoiser η where ε > 0) on these draws."""
+        p = self.params
+        w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
+        xt = (1 - tau) * x0 + tau * x1
+        target = x1 - x0
+        if p.eps > 0:
+            xt = xt + gamma(tau, p.eps) * z
+            target = target + gamma_dot(tau, p.eps) * z
+        b, eta = net(xt, yb, tau, need_eta=w_eta > 0)
+        loss = torch.mean((b - target) ** 2)
+        if w_eta > 0:
+            loss = loss + w_eta * torch.mean((eta - z) ** 2)
+        return loss
+
     def fit(self, x, y, *, iters, spinup):
         p = self.params
-        n_eps, delta = p.eps, p.tau_clip
-        w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
+        split = self.holdout_split(x.shape[0], spinup)
+        stop = None
+        if split is not None:
+            fit_i, held = split
+            # the held-out loss: its pairs, each with VALIDATION_DRAWS fixed source draws, times and noise
+            reps = max(1, -(-self.VALIDATION_DRAWS // len(held)))
+            hx, hy = x[held].repeat(reps, 1), y[held].repeat(reps, 1)
+            src = fit_i[torch.randint(len(fit_i), (len(hx),), generator=self.gen, device=self.device)]
+            fixed = self._draws(hx, x[src])
+            ema = self.ema.module if self.ema is not None else None
+            stop = self.early_stopping(lambda: float(self._loss(ema or self.net, hy, *fixed)), iters, self.net, ema)
+            x, y = x[fit_i], y[fit_i]
         size = min(p.batch(spinup), x.shape[0])
-        h = p.smoothing
-        shrink = math.sqrt(1.0 - h * h)
 
         def loss_fn(_k: int) -> torch.Tensor:
             x1, yb, x0 = self.independent_pairs(x, y, size)
-            tau = delta + (1 - 2 * delta) * torch.rand(size, 1, generator=self.gen, device=self.device)
-            # Z is drawn for every member (also ε = 0), so that at a fixed seed the random stream,
-            # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
-            z = torch.randn(x1.shape, generator=self.gen, device=self.device)
-            if h > 0:  # kernel smoothing of the target: keeps each coordinate's mean and variance
-                x1 = shrink * x1 + h * torch.randn(x1.shape, generator=self.gen, device=self.device)
-            xt = (1 - tau) * x0 + tau * x1
-            target = x1 - x0
-            if n_eps > 0:
-                xt = xt + gamma(tau, n_eps) * z
-                target = target + gamma_dot(tau, n_eps) * z
-            b, eta = self.net(xt, yb, tau, need_eta=w_eta > 0)
-            loss = torch.mean((b - target) ** 2)
-            if w_eta > 0:
-                loss = loss + w_eta * torch.mean((eta - z) ** 2)
-            return loss
+            return self._loss(self.net, yb, *self._draws(x1, x0))
 
         losses = gnn.fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step,
-                         ema=self.ema)
+                         ema=self.ema, stopping=stop)
         if not losses:
             return {"loss": float("nan")}
         tail = losses[-min(len(losses), 64):]
-        return {"loss": sum(tail) / len(tail)}
+        return {"loss": sum(tail) / len(tail), **self.stopping_log(stop)}
 
     def transport(self, x, y, y_obs):
         p = self.params

@@ -44,7 +44,7 @@ from ..nn import fit as nn_fit
 from ..nn.monotone import MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams
+from .learned import ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -52,7 +52,7 @@ __all__ = ["KRF", "KRFParams", "InversionError", "MonotoneTriangularMap"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class KRFParams(TrainingParams, NetParams):
+class KRFParams(TrainingParams, NetParams, HoldoutParams):
     """Hyper-parameters of KRF: the trunk's architecture (``width``, ``depth``, ``act``,
     ``layernorm`` of :class:`NetParams`), the head and quadrature, the inversion, training."""
 
@@ -124,9 +124,16 @@ class KRF(LearnedFilter):
 
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p = self.params
-        n = x.shape[0]
         self._affine(x, y)
         w = self._whiten(x, y).to(x.dtype)
+        split = self.holdout_split(x.shape[0], spinup)
+        stop = None
+        if split is not None:   # held-out negative log-likelihood of the unsmoothed pairs
+            fit_i, held = split
+            hw, hy = w[held], y[held]
+            stop = self.early_stopping(lambda: float(self.net.nll(hw, hy)), iters, self.net)
+            w, y = w[fit_i], y[fit_i]
+        n = w.shape[0]
 
         def loss_fn(_k: int) -> torch.Tensor:
             i = self.batch_indices(n, p.batch(spinup))
@@ -137,8 +144,9 @@ class KRF(LearnedFilter):
             return self.net.nll(wb, yb)
 
         self.net.train()
-        losses = nn_fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step)
-        return {"loss": losses[-1] if losses else None}
+        losses = nn_fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step,
+                        stopping=stop)
+        return {"loss": losses[-1] if losses else None, **self.stopping_log(stop)}
 
     @torch.no_grad()
     def standard_map(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

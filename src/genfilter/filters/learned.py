@@ -37,11 +37,12 @@ from .._torch import synchronize
 from .._validate import check_int
 from ..nn.mlp import ACTIVATIONS
 from ..nn.pairs import independent_pairs
-from ..nn.train import OptimConfig
+from ..nn.train import EarlyStopping, OptimConfig
 from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
 
-__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Standardizer", "BUDGET_LEVELS",
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
+           "BUDGET_LEVELS",
            "sized_settings", "pairs_per_input",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
@@ -105,6 +106,18 @@ class TrainingParams(FilterParams):
                                grad_clip=self.grad_clip, schedule=self.schedule)
         return OptimConfig(lr=self.online_lr, weight_decay=self.online_weight_decay, warmup_frac=0.0,
                            grad_clip=self.grad_clip, schedule=self.online_schedule)
+
+
+@dataclass(frozen=True, kw_only=True)
+class HoldoutParams(Params):
+    """Held-out early stopping of the spin-up, for filters whose training loss can be scored on pairs
+    it was not fitted on (FMF, SIF: the flow-matching loss; KRF: the negative log-likelihood)."""
+
+    holdout: float = param(0.0, lo=0.0, hi=0.5,
+                           doc="fraction of the pairs kept aside at the spin-up; training stops once their loss "
+                               "has not improved for 'patience' checks and keeps the best weights (0 = off)")
+    patience: int = param(6, lo=1, hi=10**6, doc="held-out checks without improvement before the spin-up stops")
+    holdout_checks: int = param(20, lo=2, hi=10**6, doc="held-out checks spread over the spin-up's iterations")
 
 
 # Stage 2 of the tuning (paper sec. IV-A): the online optimiser at a budget level. The level fixes the
@@ -322,6 +335,29 @@ class LearnedFilter(Filter):
         """
         i, j = independent_pairs(x.shape[0], size, self.gen)
         return x[i], y[i], x[j]
+
+    def holdout_split(self, n: int, spinup: bool) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Indices (fit, held out) of n pairs when the spin-up keeps some aside (``holdout > 0``,
+        at least 2 pairs on each side), else None: online steps always fit every pair."""
+        frac = getattr(self.params, "holdout", 0.0)
+        held = int(round(frac * n))
+        if not spinup or held < 2 or n - held < 2:
+            return None
+        perm = torch.randperm(n, generator=self.gen, device=self.device)
+        return perm[held:], perm[:held]
+
+    def early_stopping(self, validate, iters: int, *modules: torch.nn.Module) -> EarlyStopping:
+        """The stopping rule of :class:`HoldoutParams` for a spin-up of ``iters`` iterations."""
+        p = self.params
+        return EarlyStopping(validate, every=max(1, iters // p.holdout_checks), patience=p.patience,
+                             modules=tuple(m for m in modules if m is not None))
+
+    @staticmethod
+    def stopping_log(stop: EarlyStopping | None) -> dict[str, Any]:
+        """What a held-out spin-up reports in ``info``: iterations run, the kept ones, the best loss."""
+        if stop is None:
+            return {}
+        return {"stopped_at": stop.stopped_at, "best_at": stop.best_at, "holdout_loss": stop.best}
 
     # -- the three abstract pieces --------------------------------------------------------------
     @abc.abstractmethod

@@ -7,8 +7,8 @@ through their methods (``features``/``head``, ``value_and_divergence``), never t
 """
 from .mlp import ConditionalNet, ResidualBlock, ResMLP, TimeEmbedding, count_parameters
 from .pairs import derangement, independent_pairs
-from .train import EMA, OptimConfig, check_finite, fit, make_optimizer, make_schedule
+from .train import EMA, EarlyStopping, OptimConfig, check_finite, fit, make_optimizer, make_schedule
 
 __all__ = ["ConditionalNet", "ResidualBlock", "ResMLP", "TimeEmbedding", "count_parameters", "EMA",
-           "OptimConfig", "check_finite", "fit", "make_optimizer", "make_schedule", "independent_pairs",
+           "EarlyStopping", "OptimConfig", "check_finite", "fit", "make_optimizer", "make_schedule", "independent_pairs",
            "derangement"]

@@ -12,7 +12,7 @@ from torch import nn
 
 from ..errors import NonFiniteError
 
-__all__ = ["OptimConfig", "EMA", "make_optimizer", "make_schedule", "check_finite", "fit"]
+__all__ = ["OptimConfig", "EMA", "EarlyStopping", "make_optimizer", "make_schedule", "check_finite", "fit"]
 
 
 @dataclass(frozen=True)
@@ -85,12 +85,51 @@ class EMA:
             be.copy_(b)
 
 
+@dataclass
+class EarlyStopping:
+    """Stop training when a held-out loss has not improved for ``patience`` checks in a row, and
+    keep the weights of its best check (so the amount of training follows the data, not a count).
+
+    ``validate()`` returns the held-out loss of the current weights (a fixed set of pairs and fixed
+    noise, so that checks differ only by the weights); it runs every ``every`` iterations.
+    ``modules`` are what is snapshotted and restored (the trained module and, if kept, its EMA copy).
+    After :func:`fit`, ``stopped_at`` is the number of iterations run and ``best_at`` the iteration
+    whose weights were kept (``None`` if no check ran).
+    """
+
+    validate: Callable[[], float]
+    every: int
+    patience: int
+    modules: tuple[nn.Module, ...] = ()
+    best: float = math.inf
+    best_at: int | None = None
+    stopped_at: int | None = None
+    _bad: int = 0
+    _state: list | None = None
+
+    def check(self, k: int) -> bool:
+        """Evaluate after iteration ``k``; True when training should stop."""
+        value = float(self.validate())
+        if value < self.best:
+            self.best, self.best_at, self._bad = value, k + 1, 0
+            self._state = [copy.deepcopy(m.state_dict()) for m in self.modules]
+        else:
+            self._bad += 1
+        return self._bad >= self.patience
+
+    def restore(self) -> None:
+        if self._state is not None:
+            for m, state in zip(self.modules, self._state):
+                m.load_state_dict(state)
+
+
 def fit(module: nn.Module, loss_fn: Callable[[int], torch.Tensor], iters: int, cfg: OptimConfig, *,
-        where: str, step: int, ema: EMA | None = None) -> list[float]:
-    """Minimise ``loss_fn(k)`` (a fresh mini-batch loss at iteration k) for ``iters`` iterations.
+        where: str, step: int, ema: EMA | None = None, stopping: EarlyStopping | None = None) -> list[float]:
+    """Minimise ``loss_fn(k)`` (a fresh mini-batch loss at iteration k) for ``iters`` iterations, or
+    until ``stopping`` says the held-out loss stopped improving (its best weights are then restored).
 
     A new optimiser is made for each call (each analysis step), as warm-started online training
-    uses other settings than the spin-up. Returns the loss history.
+    uses other settings than the spin-up. Returns the loss history of the iterations run.
     """
     if iters <= 0:
         return []
@@ -98,6 +137,7 @@ def fit(module: nn.Module, loss_fn: Callable[[int], torch.Tensor], iters: int, c
     opt = make_optimizer(params, cfg)
     sched = make_schedule(opt, iters, cfg)
     losses = torch.empty(iters)
+    ran = iters
     for k in range(iters):
         loss = loss_fn(k)
         opt.zero_grad(set_to_none=True)
@@ -111,4 +151,14 @@ def fit(module: nn.Module, loss_fn: Callable[[int], torch.Tensor], iters: int, c
         losses[k] = loss.detach()
         if (k & 63) == 63 or k == iters - 1:  # check in blocks: avoids a device sync every iteration
             check_finite(losses[max(0, k - 63):k + 1], where, step, k)
-    return losses.tolist()
+        if stopping is not None and ((k + 1) % stopping.every == 0 or k == iters - 1):
+            with torch.no_grad():
+                done = stopping.check(k)
+            if done:
+                check_finite(losses[max(0, k - 63):k + 1], where, step, k)
+                ran = k + 1
+                break
+    if stopping is not None:
+        stopping.stopped_at = ran
+        stopping.restore()
+    return losses[:ran].tolist()
