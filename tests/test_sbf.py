@@ -196,3 +196,27 @@ def test_policies_are_queried_inside_the_box_of_their_training_points():
     with torch.no_grad():
         assert torch.equal(br._query(net, br.box_bwd, far, y, 3), net(edge, y, br.labels[3]))
         assert torch.equal(br._query(net, br.box_bwd, inside, y, 3), net(inside, y, br.labels[3]))
+
+
+@pytest.mark.parametrize("confine", [True, False])
+def test_backward_chain_is_kept_inside_the_forward_chains_box(confine):
+    """With ``confine`` (the default) every state of the backward chain, the analysis included, lies
+    in the box of the forward chain simulated from the joint pairs at the same grid time: a chain
+    started far outside ends inside the forecast's range. Without it the same start stays far out.
+    Catches a clamp at the wrong grid time (the last state must be in the tau = 0 box, the pairs'
+    own range) or none at all (Lorenz-63, N = 100: particles 11-14 forecast std out, 3 of 3 seeds)."""
+    p = SBFParams(**{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")},
+                  confine=confine)
+    gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    br = SchrodingerBridge(2, 1, p, device="cpu", gen=gen)
+    x0, y0 = torch.randn(200, 2, generator=gen), torch.randn(200, 1, generator=gen)
+    br.train_backward(x0, y0, 20, OptimConfig(lr=1e-2), where="test", step=0)
+    lo, hi = br.box_states
+    assert lo.shape == hi.shape == (p.steps + 1, 2)
+    assert torch.equal(lo[0], x0.amin(0)) and torch.equal(hi[0], x0.amax(0))    # tau = 0: the pairs
+    start = torch.full((50, 2), 30.0)
+    xs, _ = br.simulate_backward(start, y0[:50])
+    inside = ((xs[:-1] >= lo[:-1, None]) & (xs[:-1] <= hi[:-1, None])).all()
+    assert bool(inside) == confine
+    assert (float(xs[0].abs().max()) <= float(x0.abs().max())) == confine

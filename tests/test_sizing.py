@@ -51,6 +51,17 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("otf").configure(3, 1, 100).online_batch_size == 0       # OTF, KRF keep theirs
     assert gf.filters.make("krf").configure(3, 1, 100).online_batch_size == 0
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
+    # SBF keeps its batch of trajectories: its online rate falls as sqrt(N / 10^3) below 10^3 instead
+    written = gf.filters.make("sbf").nominal.online_lr
+    assert gf.filters.make("sbf").configure(3, 1, 100).online_lr == pytest.approx(written * 0.1 ** 0.5)
+    assert gf.filters.make("sbf").configure(3, 1, 5000).online_lr == written
+    assert gf.filters.make("sbf", online_lr=2e-3).configure(3, 1, 100).online_lr == 2e-3   # given: kept
+    assert gf.filters.make("fmf").configure(3, 1, 100).online_lr == gf.filters.make("fmf").nominal.online_lr
+    # OTF: above the written online iterations a budget level lowers the online rate in proportion
+    otf_lr = gf.filters.make("otf").nominal.online_lr
+    assert gf.filters.make("otf", budget=4).configure(10, 5, 1000).online_lr == otf_lr
+    assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
+    assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
 
 
 def test_explicit_settings_presets_and_fixed_are_kept():
@@ -61,6 +72,17 @@ def test_explicit_settings_presets_and_fixed_are_kept():
     assert preset.configure(3, 1, 100) == preset.nominal
     # the budget level sets online_iters explicitly; the rule never touches the online settings
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
+    # SBF keeps its batch of trajectories: its online rate falls as sqrt(N / 10^3) below 10^3 instead
+    written = gf.filters.make("sbf").nominal.online_lr
+    assert gf.filters.make("sbf").configure(3, 1, 100).online_lr == pytest.approx(written * 0.1 ** 0.5)
+    assert gf.filters.make("sbf").configure(3, 1, 5000).online_lr == written
+    assert gf.filters.make("sbf", online_lr=2e-3).configure(3, 1, 100).online_lr == 2e-3   # given: kept
+    assert gf.filters.make("fmf").configure(3, 1, 100).online_lr == gf.filters.make("fmf").nominal.online_lr
+    # OTF: above the written online iterations a budget level lowers the online rate in proportion
+    otf_lr = gf.filters.make("otf").nominal.online_lr
+    assert gf.filters.make("otf", budget=4).configure(10, 5, 1000).online_lr == otf_lr
+    assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
+    assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
 
 
 def test_rule_reads_only_sizes_and_is_reapplied_from_the_written_settings():

@@ -170,6 +170,11 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       iteration (Lorenz-63, N = 100, mean aa-SW2: FMF 2.88 at the written batch, 2.57 at 26).
       Applied by FMF and SIF; OTF and KRF keep their batch (N = 250: OTF 5.40 against 3.80, KRF
       3.25 against 2.48).
+    * **Online rate (SBF only).** SBF keeps its online batch of trajectories, so below N = 10^3 an
+      online step makes more passes over them (20 at N = 100, 2 at 10^3); its online rate falls as
+      ``√(N / 10^3)`` there. At N = 100 on Lorenz-63 the written rate sent particles 11-14
+      forecast std beyond the forecast's range within 25 steps (3 of 3 seeds), the reduced one at
+      most 6.5.
     * **Widths** grow as ``r^0.3`` above r = 1, up to 2x the default: more capacity where there
       are pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64).
       They never shrink below the default: at n = 30, N = 10^3 (r = 1/3) FMF at width 46 had twice
@@ -185,6 +190,9 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     if n_particles < REFERENCE_N:
         online = base.online_batch_size or base.batch_size
         out["online_batch_size"] = max(4, int(round(min(online, REFERENCE_N) * n_particles / REFERENCE_N)))
+        out["online_lr"] = base.online_lr * math.sqrt(n_particles / REFERENCE_N)
+    else:
+        out["online_lr"] = base.online_lr
     lo, hi = WIDTH_CLIP
     for name in (w for w in widths if hasattr(base, w)):   # a user's filter may have no width
         out[name] = max(4, int(round(getattr(base, name) * min(hi, max(lo, r ** WIDTH_EXPONENT)))))
@@ -243,7 +251,8 @@ class LearnedFilter(Filter):
         ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
         rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths)
         keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
-            | ({"online_batch_size"} if cls.sized_online else set())
+            | ({"online_batch_size"} if cls.sized_online else set()) \
+            | ({"online_lr"} if cls.sized_online_lr else set())
         return {k: v for k, v in rule.items() if k in keep}
 
     # What the rule may set: a filter declares it (a user's filter gets no rule unless it does,
@@ -251,6 +260,7 @@ class LearnedFilter(Filter):
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
+    sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
         """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by

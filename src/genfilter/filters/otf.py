@@ -67,6 +67,19 @@ class OTF(LearnedFilter):
                                "critic_width": int_range(32, 192, log=True)},
                     "stage2": ONLINE_SPACE}
 
+    @classmethod
+    def size_rule(cls, base, dim_x, dim_y, n_particles):
+        """The shared rule, and the online rate for the budget: above the written online iterations
+        the rate falls in proportion, so a higher level spends its iterations on a more precise
+        step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2 (level 0: 0.667 at N = 10³,
+        1.04 at 10⁴): level 16 at the written 10⁻³ gave 0.82 and 0.83, at 3·10⁻⁴ 0.64 and 0.55,
+        at 10⁻⁴ 0.60 and 0.56; the rule gives 2.5·10⁻⁴."""
+        rule = super().size_rule(base, dim_x, dim_y, n_particles)
+        written = cls.Params().online_iters
+        if base.online_iters > written:
+            rule["online_lr"] = base.online_lr * written / base.online_iters
+        return rule
+
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
         if p.gradient_map:

@@ -71,6 +71,8 @@ class SBFParams(NetParams, TimeParams, TrainingParams):
     max_trajectories: int = param(4096, lo=2, hi=10**7,
                                   doc="trajectories simulated per half-step (capped at N)")
     ema_decay: float = param(0.99, lo=0.0, hi=0.99999, doc="EMA decay of the sampling policies (0 = off)")
+    confine: bool = param(True, doc="keep the backward chain, at each grid time, inside the box of the forward "
+                                    "chain simulated from the joint pairs (the analysis stays in the forecast's range)")
     exact_div_max_dim: int = param(4, lo=0, hi=10**4,
                                    doc="exact divergence up to this state dimension, Hutchinson above")
     hutchinson_probes: int = param(1, lo=1, hi=1000, doc="Rademacher probes per row above that dimension")
@@ -106,12 +108,16 @@ class SchrodingerBridge:
         self.dts = (grid[1:] - grid[:-1]).tolist()
         self.labels = (0.5 * (grid[1:] + grid[:-1])).to(device=device, dtype=torch.float32)
         self.exact_div = dim_x <= p.exact_div_max_dim
+        self.confine = p.confine
         self.trained_fwd = False   # Z is still identically zero: its simulation needs no net
         self.trained_bwd = False
         # per label j, the box [lo, hi] (K, n) of the points each policy was last fitted on; a
         # policy is evaluated at the state clamped to it (see _query)
         self.box_fwd: tuple[torch.Tensor, torch.Tensor] | None = None
         self.box_bwd: tuple[torch.Tensor, torch.Tensor] | None = None
+        # per grid time tau_j, the box (K+1, n) of the forward chain last simulated from the joint
+        # pairs: the backward chain (the analysis) is kept inside it (see simulate_backward)
+        self.box_states: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def sampler(self, forward: bool) -> nn.Module:
         """The weights used to simulate: EMA copies when enabled."""
@@ -163,6 +169,8 @@ class SchrodingerBridge:
         for j in reversed(range(self.K)):
             z = self._query(net, self.box_bwd, x, y, j)
             x = self._step(x, z, j)
+            if self.confine and self.box_states is not None:
+                x = x.clamp(self.box_states[0][j], self.box_states[1][j])
             xs[j], zs[j] = x, z
         return torch.stack(xs), torch.stack(zs)
 
@@ -193,7 +201,7 @@ class SchrodingerBridge:
         # Ẑ(s_j, ·) is queried at X_{j+1}
         losses = self._fit_policy(self.bwd, self.ema_bwd, xs[1:], zs, y0, iters, cfg,
                                   where=where + " (backward policy)", step=step)
-        self.trained_bwd, self.box_bwd = True, self._box(xs[1:])
+        self.trained_bwd, self.box_bwd, self.box_states = True, self._box(xs[1:]), self._box(xs)
         return losses
 
     def train_forward(self, x1: torch.Tensor, y1: torch.Tensor, iters: int, cfg: OptimConfig, *,
@@ -236,8 +244,10 @@ class SBF(LearnedFilter):
     Params = SBFParams
     online_iters_per_level: ClassVar[int] = 16
     # the spin-up's IPF stages need their iterations at every N (each trains on fresh simulated
-    # trajectories, so the pairs are not refitted as a regression's are): the size rule sets widths only
+    # trajectories, so the pairs are not refitted as a regression's are): the size rule sets the
+    # widths, and the online rate below N = 10^3 (where the online batch makes more passes)
     sized_widths, sized_length, sized_online = ("width",), False, False
+    sized_online_lr = True
     search_space = {"stage1": {**TRAINING_SPACE, "batch_size": int_range(16, 128, log=True),
                                "spinup_iters": int_range(100, 600, log=True), "spinup_stages": int_range(2, 6),
                                "steps": int_range(10, 40), "g": log_range(0.3, 3.0)},
