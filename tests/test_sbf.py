@@ -175,17 +175,23 @@ def test_parameters_validated_and_device_defaults():
     assert br.K == 20 and torch.equal(br.fwd.embed.freqs, TimeEmbedding(16, 20.0, 20.0).freqs)
 
 
-def test_policies_are_queried_inside_the_box_of_their_training_points():
-    """A chain state beyond the points a policy was fitted on gets the drift at the box's edge, so an
-    outward-growing extrapolation cannot run a particle away (Lorenz-63 at N = 100 went to 72 forecast
-    std in one analysis); inside the box the drift is the network's. Catches a missing or inverted clamp
-    and a box taken from the wrong chain (the box must hold the fitted points of every label)."""
-    p = SBFParams(**{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")})
+def _trained_bridge(**kw):
+    """A 2-D bridge (1-D y) after one backward half-step on 200 standard-normal pairs."""
+    p = SBFParams(**{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")}, **kw)
     gen = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
     br = SchrodingerBridge(2, 1, p, device="cpu", gen=gen)
     x0, y0 = torch.randn(200, 2, generator=gen), torch.randn(200, 1, generator=gen)
     br.train_backward(x0, y0, 20, OptimConfig(lr=1e-2), where="test", step=0)
+    return p, br, x0, y0
+
+
+def test_policies_are_queried_inside_the_box_of_their_training_points():
+    """A chain state beyond the points a policy was fitted on gets the drift at the box's edge, so an
+    outward-growing extrapolation cannot run a particle away (Lorenz-63 at N = 100 went to 72 forecast
+    std in one analysis); inside the box the drift is the network's. Catches a missing or inverted clamp
+    and a box taken from the wrong chain (the box must hold the fitted points of every label)."""
+    p, br, x0, y0 = _trained_bridge()
     lo, hi = br.box_bwd
     assert lo.shape == hi.shape == (p.steps, 2) and bool((lo < hi).all())
     assert float(hi.max()) < 10.0
@@ -205,13 +211,7 @@ def test_backward_chain_is_kept_inside_the_forward_chains_box(confine):
     started far outside ends inside the forecast's range. Without it the same start stays far out.
     Catches a clamp at the wrong grid time (the last state must be in the tau = 0 box, the pairs'
     own range) or none at all (Lorenz-63, N = 100: particles 11-14 forecast std out, 3 of 3 seeds)."""
-    p = SBFParams(**{k: v for k, v in FAST.items() if k not in ("spinup_iters", "spinup_stages", "lr")},
-                  confine=confine)
-    gen = torch.Generator().manual_seed(0)
-    torch.manual_seed(0)
-    br = SchrodingerBridge(2, 1, p, device="cpu", gen=gen)
-    x0, y0 = torch.randn(200, 2, generator=gen), torch.randn(200, 1, generator=gen)
-    br.train_backward(x0, y0, 20, OptimConfig(lr=1e-2), where="test", step=0)
+    p, br, x0, y0 = _trained_bridge(confine=confine)
     lo, hi = br.box_states
     assert lo.shape == hi.shape == (p.steps + 1, 2)
     assert torch.equal(lo[0], x0.amin(0)) and torch.equal(hi[0], x0.amax(0))    # tau = 0: the pairs

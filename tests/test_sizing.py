@@ -51,18 +51,21 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("otf").configure(3, 1, 100).online_batch_size == 0       # OTF, KRF keep theirs
     assert gf.filters.make("krf").configure(3, 1, 100).online_batch_size == 0
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
-    # SBF keeps its batch of trajectories: its online rate falls as sqrt(N / 10^3) below 10^3 instead
+
+
+def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf():
+    """SBF keeps its batch of trajectories, so its online rate falls as sqrt(N / 10^3) below 10^3; an
+    OTF budget level above the written online iterations lowers the rate in proportion. A rate
+    given by the user is kept; FMF's is untouched (catches a rule applied to every filter)."""
     written = gf.filters.make("sbf").nominal.online_lr
     assert gf.filters.make("sbf").configure(3, 1, 100).online_lr == pytest.approx(written * 0.1 ** 0.5)
     assert gf.filters.make("sbf").configure(3, 1, 5000).online_lr == written
-    assert gf.filters.make("sbf", online_lr=2e-3).configure(3, 1, 100).online_lr == 2e-3   # given: kept
+    assert gf.filters.make("sbf", online_lr=2e-3).configure(3, 1, 100).online_lr == 2e-3
     assert gf.filters.make("fmf").configure(3, 1, 100).online_lr == gf.filters.make("fmf").nominal.online_lr
-    # OTF: above the written online iterations a budget level lowers the online rate in proportion
     otf_lr = gf.filters.make("otf").nominal.online_lr
     assert gf.filters.make("otf", budget=4).configure(10, 5, 1000).online_lr == otf_lr
     assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
     assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
-
 
 def test_explicit_settings_presets_and_fixed_are_kept():
     assert gf.filters.make("fmf", width=50).configure(3, 1, 100).width == 50
@@ -72,17 +75,6 @@ def test_explicit_settings_presets_and_fixed_are_kept():
     assert preset.configure(3, 1, 100) == preset.nominal
     # the budget level sets online_iters explicitly; the rule never touches the online settings
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
-    # SBF keeps its batch of trajectories: its online rate falls as sqrt(N / 10^3) below 10^3 instead
-    written = gf.filters.make("sbf").nominal.online_lr
-    assert gf.filters.make("sbf").configure(3, 1, 100).online_lr == pytest.approx(written * 0.1 ** 0.5)
-    assert gf.filters.make("sbf").configure(3, 1, 5000).online_lr == written
-    assert gf.filters.make("sbf", online_lr=2e-3).configure(3, 1, 100).online_lr == 2e-3   # given: kept
-    assert gf.filters.make("fmf").configure(3, 1, 100).online_lr == gf.filters.make("fmf").nominal.online_lr
-    # OTF: above the written online iterations a budget level lowers the online rate in proportion
-    otf_lr = gf.filters.make("otf").nominal.online_lr
-    assert gf.filters.make("otf", budget=4).configure(10, 5, 1000).online_lr == otf_lr
-    assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
-    assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
 
 
 def test_rule_reads_only_sizes_and_is_reapplied_from_the_written_settings():
