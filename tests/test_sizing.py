@@ -67,6 +67,15 @@ def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf():
     assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
     assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
 
+
+def test_krf_holds_out_pairs_only_where_they_are_few():
+    """KRF's held-out early stopping is on below the reference's pairs per input and off at and above
+    it; a hold-out the user gives (0 included) is kept."""
+    assert gf.filters.make("krf").configure(3, 1, 100).holdout == 0.2
+    assert gf.filters.make("krf").configure(10, 5, 1000).holdout == 0.0
+    assert gf.filters.make("krf", holdout=0.0).configure(3, 1, 100).holdout == 0.0
+    assert gf.filters.make("fmf").configure(3, 1, 100).holdout == 0.0
+
 def test_explicit_settings_presets_and_fixed_are_kept():
     assert gf.filters.make("fmf", width=50).configure(3, 1, 100).width == 50
     assert gf.filters.make("fmf", spinup_iters=900).configure(3, 1, 100).spinup_iters == 900

@@ -44,7 +44,8 @@ from ..nn import fit as nn_fit
 from ..nn.monotone import MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams,
+                      pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -87,6 +88,17 @@ class KRF(LearnedFilter):
                                "head_width": int_range(8, 64, log=True), "quad_nodes": int_range(4, 16),
                                "smoothing": linear_range(0.0, 0.3), "affine": choice(False, True)},
                     "stage2": ONLINE_SPACE}
+
+    @classmethod
+    def size_rule(cls, base, dim_x, dim_y, n_particles):
+        """The shared rule, and held-out early stopping (a fifth of the pairs) where there are fewer
+        pairs per input than at the reference size (r < 1). Lorenz-63, N = 100, seeds 0-4: mean
+        aa-SW2 3.45 and no failure, against 4.06 with one seed diverged; quadratic n = 30, N = 10^3,
+        seeds 0-1: 0.317 against 0.307 (within noise; the EnKF is about 0.94)."""
+        rule = super().size_rule(base, dim_x, dim_y, n_particles)
+        if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
+            rule["holdout"] = 0.2
+        return rule
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
