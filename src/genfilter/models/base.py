@@ -9,7 +9,7 @@ or a ``torch.Generator`` (CPU), never global state. Everything is float64 NumPy.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class StateSpaceModel:
     reference_method: str | None = None
     # coordinates whose sign tells a particle's mode, for the mode-switching metric (None: not bimodal
     # by sign, or unknown)
-    mode_coordinates: tuple[int, ...] | None = None
+    mode_coordinates: Sequence[int] | None = None
 
     # -- the three required pieces -------------------------------------------------------------
     def sample_initial(self, n: int, rng) -> np.ndarray:

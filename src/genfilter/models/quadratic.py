@@ -34,7 +34,8 @@ class Quadratic(AdditiveGaussianObservation):
         self.block = np.array([[self.a, -self.c], [self.c, self.a]])
         # y sees x_1^2, x_3^2, ...: each block's posterior has two modes of opposite sign; the sign of
         # the unobserved coordinate of each block tells them apart
-        self.mode_coordinates = tuple(range(1, self.dim_x, 2))
+        # (a range, not a tuple: at n = 10^9 a tuple took a minute and gigabytes before the size check)
+        self.mode_coordinates = range(1, self.dim_x, 2)
 
     @property
     def F(self) -> np.ndarray:
