@@ -306,7 +306,10 @@ def _records(out: Path) -> list[dict]:
 def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_completes(tmp_path, sig):
     out = tmp_path / "sweep"
     env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
-    proc = subprocess.Popen(_bench_cmd(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # a test run started in the background (`cmd &` without job control) ignores SIGINT, and so would
+    # the child: give it the default disposition so that Python turns SIGINT into KeyboardInterrupt
+    proc = subprocess.Popen(_bench_cmd(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and len(list((out / "runs").glob("*.json"))) < 3:
         time.sleep(0.05)
