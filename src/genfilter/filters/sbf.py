@@ -108,7 +108,6 @@ class SchrodingerBridge:
         self.dts = (grid[1:] - grid[:-1]).tolist()
         self.labels = (0.5 * (grid[1:] + grid[:-1])).to(device=device, dtype=torch.float32)
         self.exact_div = dim_x <= p.exact_div_max_dim
-        self.confine = p.confine
         self.trained_fwd = False   # Z is still identically zero: its simulation needs no net
         self.trained_bwd = False
         # per label j, the box [lo, hi] (K, n) of the points each policy was last fitted on; a
@@ -169,7 +168,7 @@ class SchrodingerBridge:
         for j in reversed(range(self.K)):
             z = self._query(net, self.box_bwd, x, y, j)
             x = self._step(x, z, j)
-            if self.confine and self.box_states is not None:
+            if self.p.confine and self.box_states is not None:
                 x = x.clamp(self.box_states[0][j], self.box_states[1][j])
             xs[j], zs[j] = x, z
         return torch.stack(xs), torch.stack(zs)
@@ -201,7 +200,8 @@ class SchrodingerBridge:
         # Ẑ(s_j, ·) is queried at X_{j+1}
         losses = self._fit_policy(self.bwd, self.ema_bwd, xs[1:], zs, y0, iters, cfg,
                                   where=where + " (backward policy)", step=step)
-        self.trained_bwd, self.box_bwd, self.box_states = True, self._box(xs[1:]), self._box(xs)
+        lo, hi = self.box_states = self._box(xs)
+        self.trained_bwd, self.box_bwd = True, (lo[1:], hi[1:])   # Ẑ's query points are X_1..X_K
         return losses
 
     def train_forward(self, x1: torch.Tensor, y1: torch.Tensor, iters: int, cfg: OptimConfig, *,
