@@ -177,11 +177,14 @@ def test_divergence_bound_does_not_fire_on_sound_filters():
     (["run", "--filter", "enkf", "--dim", "1000000000"], "GiB of memory"),
     (["run", "--filter", "enkf", "--model", "nope"], "unknown model"),
 ])
-def test_bad_cli_input_is_one_line_and_exit_2_before_any_reference(argv, match, capsys, monkeypatch):
+def test_bad_cli_input_is_one_line_and_exit_2_before_any_reference(argv, match, capsys, monkeypatch, tmp_path):
+    """Also catches a refused command leaving its empty default output folder (results/run-...) behind."""
     monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("genfilter: error:") and match in err[0], err
+    assert list(tmp_path.iterdir()) == [], "a refused command left folders behind"
 
 
 def test_bad_out_and_device_fail_before_the_reference(tmp_path, capsys, monkeypatch):

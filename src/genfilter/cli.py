@@ -111,11 +111,20 @@ def _filters(arg: str) -> list[str]:
     return names
 
 
+_CREATED: list[tuple[Path, Path]] = []   # (folder, its topmost ancestor this process created)
+
+
 def _prepare_out(path: Path) -> Path:
-    """Create the output folder and prove it writable, before any work."""
+    """Create the output folder and prove it writable, before any work (a command refused later for bad
+    input removes what this created, if it is still empty: see :func:`_remove_unused_out`)."""
     if path.exists() and not path.is_dir():
         raise UsageError(f"--out {str(path)!r} is a file, not a folder")
+    top = path
+    while not top.parent.exists() and top.parent != top:
+        top = top.parent
     try:
+        if not path.exists():
+            _CREATED.append((path, top))
         path.mkdir(parents=True, exist_ok=True)
         probe = path / f".genfilter-write-test-{os.getpid()}"
         probe.write_text("")
@@ -123,6 +132,18 @@ def _prepare_out(path: Path) -> Path:
     except OSError as exc:
         raise UsageError(f"--out {str(path)!r} is not writable: {exc.strerror or exc}") from None
     return path
+
+
+def _remove_unused_out() -> None:
+    """Remove the folders :func:`_prepare_out` created, deepest first, where nothing was written into them."""
+    while _CREATED:
+        path, top = _CREATED.pop()
+        chain = [path, *[p for p in path.parents if top in (p, *p.parents)]]
+        for p in chain:
+            try:
+                p.rmdir()   # only an empty folder goes
+            except OSError:
+                break
 
 
 def _specs(args, names: list[str], tag: str) -> list:
@@ -566,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    _CREATED.clear()
     try:
         args = build_parser().parse_args(argv)
         if args.command == "reproduce":
@@ -573,9 +595,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.profile = args.profile or "quick"
         return args.func(args)
     except ValueError as exc:  # UsageError included: bad input, one line
+        _remove_unused_out()
         print(f"genfilter: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except MemoryError as exc:
+        _remove_unused_out()
         print(f"genfilter: error: out of memory ({exc}); reduce -N, --dim or --reference-size", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
