@@ -40,6 +40,7 @@ import numpy as np
 from .._validate import first_partial_row
 from ..models import check_params
 from ..models.base import StateSpaceModel
+from .store import json_ready
 
 __all__ = ["ObservationSeries", "parse_param_value", "parse_params", "load_model", "read_observations",
            "read_initial_ensemble", "observed_coordinates", "state_names", "to_dataset", "write_ensembles",
@@ -559,22 +560,6 @@ def ensemble_times(series: ObservationSeries) -> np.ndarray:
     return np.concatenate([np.asarray([t0], dtype=t.dtype), t])
 
 
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        return _jsonable(v.item())
-    if isinstance(v, float) and not math.isfinite(v):
-        return None            # strict JSON has no NaN
-    if isinstance(v, (str, int, float, bool)) or v is None:
-        return v
-    return str(v)
-
-
 def _arrays(res, series: ObservationSeries) -> dict[str, Any]:
     T = series.n_steps
     obs = np.full((T + 1, len(series.names)), np.nan)
@@ -633,7 +618,7 @@ def to_dataset(res, series: ObservationSeries, *, config: Mapping[str, Any] | No
                   "model": str(res.model), "filter": str(res.filter), "n_particles": int(N),
                   "n_steps": int(series.n_steps), "n_missing": int(series.missing.sum()),
                   "observations_file": series.source, "created": _time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                  "config": json.dumps(_jsonable(cfg), sort_keys=True)})
+                  "config": json.dumps(json_ready(cfg), sort_keys=True)})
     ds.attrs.update(attrs)
     return ds
 
@@ -647,7 +632,7 @@ def _attr(v):
         return v
     if v is None:
         return "none"
-    return json.dumps(_jsonable(v), sort_keys=True)
+    return json.dumps(json_ready(v), sort_keys=True)
 
 
 def write_ensembles(res, series: ObservationSeries, path, *, config: Mapping[str, Any] | None = None,
@@ -665,7 +650,7 @@ def write_ensembles(res, series: ObservationSeries, path, *, config: Mapping[str
                   **_arrays(res, series)}
         if res.particles is not None:
             arrays["particles"] = res.particles
-        np.savez(out, **arrays, config=np.asarray(json.dumps(_jsonable(dict(config or {})))))
+        np.savez(out, **arrays, config=np.asarray(json.dumps(json_ready(dict(config or {})))))
         return out
     ds = to_dataset(res, series, config=config, names=names)
     ds.to_netcdf(path, engine=engine)   # bool variables are stored as int8 and read back as bool
@@ -685,7 +670,7 @@ def write_record(res, series: ObservationSeries, path, *, config: Mapping[str, A
            "seconds": res.seconds, "assimilated": res.assimilated,
            "mean": res.mean, "std": res.std, "info": res.info, **dict(extra or {})}
     path = Path(path)
-    path.write_text(json.dumps(_jsonable(rec), indent=1))
+    path.write_text(json.dumps(json_ready(rec), indent=1))
     return path
 
 

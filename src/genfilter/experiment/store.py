@@ -116,6 +116,28 @@ class ResultStore:
                 yield rec
 
 
+def json_ready(v: Any) -> Any:
+    """A strict-JSON copy of ``v``: numpy values as Python ones, NaN and inf as None, tuples as lists, other
+    objects as their str (shared by the observation records and the tuning studies' attributes)."""
+    import math
+
+    import numpy as np
+
+    if isinstance(v, dict):
+        return {str(k): json_ready(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_ready(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return json_ready(v.tolist())
+    if isinstance(v, np.generic):
+        return json_ready(v.item())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None            # strict JSON has no NaN
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    return str(v)
+
+
 def _jsonable(o: Any) -> Any:
     try:
         import numpy as np

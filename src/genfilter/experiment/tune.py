@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import GenfilterError
 from ..params import Dim
-from .observations import _jsonable   # JSON-ready copies of settings (study attributes)
+from .store import json_ready
 
 __all__ = ["TuneSetup", "search_space", "study_name", "open_study", "optimize", "incumbent", "write_preset",
            "report", "DEFAULT_STORAGE", "SAMPLERS"]
@@ -180,7 +180,7 @@ def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str
     study.sampler = _sampler(sampler, seed=(zlib.crc32(name.encode()) + 7919 * held + 104729 * worker) % 2**32,
                              n_startup=n_startup)
     if not held:
-        study.set_user_attr("setup", _jsonable(dataclasses.asdict(setup)))
+        study.set_user_attr("setup", json_ready(dataclasses.asdict(setup)))
         study.set_user_attr("space", {k: d.as_dict() for k, d in setup.dims().items()})
         study.enqueue_trial(_defaults_in_space(setup), user_attrs={"defaults": True}, skip_if_exists=True)
     return study
@@ -253,7 +253,7 @@ class Scorer:
         return {"score": mean("error"), "ratio": mean("ratio"), "paper_error": mean("paper_error"),
                 "paper_ratio": mean("paper_ratio"), "online_seconds": mean("online_seconds"),
                 "spinup_seconds": mean("spinup_seconds"), "per_seed": [r["error"] for r in rows],
-                "params": _jsonable(build(0).params.as_dict())}
+                "params": json_ready(build(0).params.as_dict())}
 
 
 def _objective(setup: TuneSetup, scorer: Scorer):
