@@ -305,7 +305,7 @@ def _records(out: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_completes(tmp_path, sig):
     out = tmp_path / "sweep"
     env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
@@ -327,3 +327,44 @@ def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_compl
     assert all(r["status"] == "ok" for r in after)
     kept = {r["hash"]: r["wall_seconds"] for r in before}
     assert all(r["wall_seconds"] == kept[r["hash"]] for r in after if r["hash"] in kept)  # not redone
+
+
+def _spawned_workers(parent: int) -> list[int]:
+    """Pids of the multiprocessing workers (``spawn_main`` in their command line) whose parent is ``parent``."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (stat.parent / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"spawn_main" in cmd:
+            pids.append(int(stat.parent.name))
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_stops_the_pool_workers_with_the_command(tmp_path):
+    """Catches workers that outlive a terminated command: before, SIGTERM killed only the parent and each
+    worker finished its run (minutes to hours at paper sizes) for a record nobody writes."""
+    out = tmp_path / "cmp"
+    env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "genfilter.cli", "compare", "--filters", "fmf,sif-ode", "--dim", "2", "-N", "1000",
+           "--steps", "5", "--workers", "2", "--threads", "1", "--set", "spinup_iters=50000", "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline, workers = time.time() + 120, []
+    while time.time() < deadline and len(workers) < 2 and proc.poll() is None:
+        time.sleep(0.2)
+        workers = _spawned_workers(proc.pid)
+    assert len(workers) == 2, "the two pool workers never started"
+    time.sleep(3.0)                                     # both are inside their (long) spin-ups
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 143
+    assert "terminated" in proc.stderr.read().decode()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.1)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()]
+    for w in alive:
+        os.kill(w, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived the terminated command"

@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -586,8 +588,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's or a user's ``kill``), raised where the command is, so that it stops the way an
+    interrupt does: pools are shut and their workers stopped, every finished record is kept."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     _CREATED.clear()
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = build_parser().parse_args(argv)
         if args.command == "reproduce":
@@ -602,9 +616,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         _remove_unused_out()
         print(f"genfilter: error: out of memory ({exc}); reduce -N, --dim or --reference-size", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("genfilter: interrupted; every finished run is stored, a rerun skips it", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        how = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"genfilter: {how}; every finished run is stored, a rerun skips it", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -45,7 +45,20 @@ class LocalPool:
             yield from done
 
     def close(self, cancel: bool = False) -> None:
-        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        """Shut the pool down; ``cancel`` (an interrupt or SIGTERM) also stops the runs in progress, whose
+        records are not written, so that no worker outlives the command (a rerun redoes those runs)."""
+        if cancel:
+            # the executor keeps its worker processes in ``_processes`` (pid -> Process, CPython 3.8-3.13);
+            # shutdown() alone lets a running task finish first, possibly hours later
+            workers = list((getattr(self.pool, "_processes", None) or {}).values())
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            for proc in workers:
+                if proc.is_alive():
+                    proc.terminate()
+            for proc in workers:
+                proc.join(timeout=5)
+            return
+        self.pool.shutdown(wait=True)
 
 
 class DaskPool:
