@@ -305,7 +305,8 @@ def _records(out: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+# SIGTERM takes SIGINT's path (cli.Terminated is a KeyboardInterrupt); its own test is the pool one below
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_completes(tmp_path, sig):
     out = tmp_path / "sweep"
     env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
