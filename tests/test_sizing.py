@@ -76,6 +76,7 @@ def test_krf_holds_out_pairs_only_where_they_are_few():
     assert gf.filters.make("krf", holdout=0.0).configure(3, 1, 100).holdout == 0.0
     assert gf.filters.make("fmf").configure(3, 1, 100).holdout == 0.0
 
+
 def test_explicit_settings_presets_and_fixed_are_kept():
     assert gf.filters.make("fmf", width=50).configure(3, 1, 100).width == 50
     assert gf.filters.make("fmf", spinup_iters=900).configure(3, 1, 100).spinup_iters == 900

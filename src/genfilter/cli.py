@@ -113,7 +113,7 @@ def _filters(arg: str) -> list[str]:
     return names
 
 
-_CREATED: list[tuple[Path, Path]] = []   # (folder, its topmost ancestor this process created)
+_CREATED: list[Path] = []   # the folders _prepare_out created, in the order it created them
 
 
 def _prepare_out(path: Path) -> Path:
@@ -121,12 +121,8 @@ def _prepare_out(path: Path) -> Path:
     input removes what this created, if it is still empty: see :func:`_remove_unused_out`)."""
     if path.exists() and not path.is_dir():
         raise UsageError(f"--out {str(path)!r} is a file, not a folder")
-    top = path
-    while not top.parent.exists() and top.parent != top:
-        top = top.parent
+    _CREATED.extend(reversed([p for p in (path, *path.parents) if not p.exists()]))   # outermost first
     try:
-        if not path.exists():
-            _CREATED.append((path, top))
         path.mkdir(parents=True, exist_ok=True)
         probe = path / f".genfilter-write-test-{os.getpid()}"
         probe.write_text("")
@@ -137,15 +133,12 @@ def _prepare_out(path: Path) -> Path:
 
 
 def _remove_unused_out() -> None:
-    """Remove the folders :func:`_prepare_out` created, deepest first, where nothing was written into them."""
+    """Remove the folders :func:`_prepare_out` created, last created first, where nothing was written into them."""
     while _CREATED:
-        path, top = _CREATED.pop()
-        chain = [path, *[p for p in path.parents if top in (p, *p.parents)]]
-        for p in chain:
-            try:
-                p.rmdir()   # only an empty folder goes
-            except OSError:
-                break
+        try:
+            _CREATED.pop().rmdir()   # only an empty folder goes
+        except OSError:
+            pass
 
 
 def _specs(args, names: list[str], tag: str) -> list:

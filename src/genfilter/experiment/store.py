@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, Iterator
@@ -119,8 +120,6 @@ class ResultStore:
 def json_ready(v: Any) -> Any:
     """A strict-JSON copy of ``v``: numpy values as Python ones, NaN and inf as None, tuples as lists, other
     objects as their str (shared by the observation records and the tuning studies' attributes)."""
-    import math
-
     import numpy as np
 
     if isinstance(v, dict):
