@@ -305,7 +305,8 @@ def _records(out: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
 
 
-# SIGTERM takes SIGINT's path (cli.Terminated is a KeyboardInterrupt); its own test is the pool one below
+# SIGTERM takes SIGINT's path (cli.Terminated is a KeyboardInterrupt); its own test is the pool one below,
+# which also kills a pooled command
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_completes(tmp_path, sig):
     out = tmp_path / "sweep"
@@ -344,10 +345,28 @@ def _spawned_workers(parent: int) -> list[int]:
     return pids
 
 
+def _orphans(tag: str) -> list[int]:
+    """Pids of multiprocessing workers re-parented to init whose environment holds ``tag``."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            found = b"spawn_main" in (stat.parent / "cmdline").read_bytes() and \
+                tag.encode() in (stat.parent / "environ").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == 1 and found:
+            pids.append(int(stat.parent.name))
+    return pids
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-def test_sigterm_stops_the_pool_workers_with_the_command(tmp_path):
-    """Catches workers that outlive a terminated command: before, SIGTERM killed only the parent and each
-    worker finished its run (minutes to hours at paper sizes) for a record nobody writes."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_a_stopped_command_leaves_no_pool_worker_running(tmp_path, sig):
+    """Catches workers that outlive their command: before, SIGTERM killed only the parent and each worker
+    finished its run (minutes to hours at paper sizes) for a record nobody writes. SIGTERM stops them
+    through the pool (exit 143); after a SIGKILL, which no handler sees, each worker notices that its
+    parent is gone and exits (once its imports are done: on a loaded machine, seconds)."""
     out = tmp_path / "cmp"
     env = {**os.environ, "GENFILTER_CACHE": str(tmp_path / "cache")}
     cmd = [sys.executable, "-m", "genfilter.cli", "compare", "--filters", "fmf,sif-ode", "--dim", "2", "-N", "1000",
@@ -359,13 +378,14 @@ def test_sigterm_stops_the_pool_workers_with_the_command(tmp_path):
         workers = _spawned_workers(proc.pid)
     assert len(workers) == 2, "the two pool workers never started"
     time.sleep(3.0)                                     # both are inside their (long) spin-ups
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=30) == 143
-    assert "terminated" in proc.stderr.read().decode()
-    deadline = time.time() + 10
-    while time.time() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+    proc.send_signal(sig)
+    assert proc.wait(timeout=30) == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    if sig == signal.SIGTERM:
+        assert "terminated" in proc.stderr.read().decode()
+    deadline = time.time() + (10 if sig == signal.SIGTERM else 60)   # a loaded machine imports slowly
+    while time.time() < deadline and (any(Path(f"/proc/{w}").exists() for w in workers) or _orphans(str(tmp_path))):
         time.sleep(0.1)
-    alive = [w for w in workers if Path(f"/proc/{w}").exists()]
+    alive = sorted({w for w in workers if Path(f"/proc/{w}").exists()} | set(_orphans(str(tmp_path))))
     for w in alive:
         os.kill(w, signal.SIGKILL)
-    assert not alive, f"workers {alive} outlived the terminated command"
+    assert not alive, f"workers {alive} outlived the stopped command"

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Iterator
 
@@ -18,10 +20,19 @@ __all__ = ["LocalPool", "DaskPool", "make_pool", "EXECUTORS"]
 EXECUTORS = ("local", "dask")
 
 
-def _init_worker(threads: int) -> None:
+def _init_worker(threads: int, parent: int) -> None:
     from .._torch import set_threads
 
     set_threads(threads)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+def _exit_with_parent(parent: int, every: float = 1.0) -> None:
+    """A worker whose parent died (killed, or gone before it could stop the worker) exits within
+    ``every`` seconds, instead of running its task on for a record nobody will write."""
+    while os.getppid() == parent:
+        time.sleep(every)
+    os._exit(1)
 
 
 class LocalPool:
@@ -32,7 +43,7 @@ class LocalPool:
         if workers * threads > cores:
             threads = max(1, cores // workers)
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_init_worker, initargs=(threads,))
+                                        initializer=_init_worker, initargs=(threads, os.getpid()))
         self.threads = threads
 
     def submit(self, spec, reference, keep: bool):
@@ -49,14 +60,19 @@ class LocalPool:
         records are not written, so that no worker outlives the command (a rerun redoes those runs)."""
         if cancel:
             # the executor keeps its worker processes in ``_processes`` (pid -> Process, CPython 3.8-3.13);
-            # shutdown() alone lets a running task finish first, possibly hours later
-            workers = list((getattr(self.pool, "_processes", None) or {}).values())
+            # shutdown() alone lets a running task finish first, possibly hours later, and drops the
+            # executor's reference to that dict (not the dict). A worker started meanwhile is caught by
+            # the next pass and, failing that, exits with this process (_exit_with_parent)
+            processes = getattr(self.pool, "_processes", None) or {}
             self.pool.shutdown(wait=False, cancel_futures=True)
-            for proc in workers:
-                if proc.is_alive():
+            for _ in range(3):
+                workers = [proc for proc in list(processes.values()) if proc.is_alive()]
+                if not workers:
+                    break
+                for proc in workers:
                     proc.terminate()
-            for proc in workers:
-                proc.join(timeout=5)
+                for proc in workers:
+                    proc.join(timeout=5)
             return
         self.pool.shutdown(wait=True)
 
