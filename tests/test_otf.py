@@ -15,7 +15,7 @@ from genfilter.problems import BimodalProblem, GaussianProblem
 
 from helpers import kalman_run, small_linear_model, static_error
 
-FAST = dict(spinup_iters=300, online_iters=16)  # reduced budgets for CI
+FAST = dict(spinup_iters=300, online_iters=16, smoothing=0.0)  # reduced budgets for CI; the exact method
 
 
 def _weights(flt) -> list[torch.Tensor]:
@@ -57,6 +57,20 @@ def test_gaussian_analysis_moments_match_posterior(gaussian_run):
     mean, var = prob.posterior_moments()
     assert abs(xa.mean() - mean) < 0.05
     assert abs(xa.var() / var - 1) < 0.15
+
+
+def test_smoothing_inflates_the_posterior_variance_as_predicted():
+    """The default kernel smoothing (h) of the joint pairs shrinks their correlation by 1 − h², so the
+    static Gaussian posterior (ρ² = 0.8) comes out with variance × (1 − (1 − h²)² ρ²) / (1 − ρ²): 1.69 at
+    h = 0.3. Catches smoothing that is not applied, changes the pairs' variance (plain added noise: 1.78),
+    or touches only x or only y (1.36)."""
+    prob = GaussianProblem(gamma=0.5, y_obs=1.0)
+    x, y = prob.sample(2000, np.random.default_rng(3))
+    h, rho2 = 0.3, 0.8
+    flt = gf.filters.make("otf", seed=0, **{**FAST, "smoothing": h})
+    xa = flt.assimilate(x, y, np.array([prob.y_obs]))
+    predicted = (1 - (1 - h * h) ** 2 * rho2) / (1 - rho2)
+    assert abs(xa.var() / prob.posterior_moments()[1] - predicted) < 0.15, (xa.var(), predicted)
 
 
 def test_saddle_value_estimates_half_expected_w2(gaussian_run):
@@ -231,14 +245,14 @@ def test_map_variants_recover_the_gaussian_brenier_map(variant):
 
 def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
     """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps (issue 12's cheapest discriminating size): the
-    mean aa-SW2 over the cycle within 3.0× the mean sampling floor of the exact Kalman posterior
-    (measured 2.53 with the default online schedule, rate 10⁻³ decayed to zero within each step; 4.64
-    with the old constant 10⁻⁴, whose online steps could not follow the changing posterior, nor could
-    a frozen map: 7.9)."""
+    mean aa-SW2 over the cycle within 4.5× the mean sampling floor of the exact Kalman posterior
+    (measured 3.88 with the defaults, whose smoothing biases a Gaussian posterior; 2.99 without it at
+    online rate 10⁻³, which collapses Lorenz-63 ensembles; 4.42 at a constant 10⁻⁴ and 7.9 with a
+    frozen map, neither of which follows the changing posterior)."""
     from genfilter.experiment.run import run
 
     model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
     r = run(model, gf.filters.make("otf", seed=0), 2000, 10, seed=0, keep_particles=False)
     ratio = float(np.mean(r.error) / np.mean(r.floor))
     print("otf linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
-    assert ratio < 3.0, ratio
+    assert ratio < 4.5, ratio

@@ -8,20 +8,26 @@ posterior ``P_{X|Y=y}``, found as the saddle point of the quadratic-cost semi-du
 Both the critic ``f`` (scalar) and the map ``T = x + net(x, y)`` are residual networks; the map's
 output layer starts at zero, so training starts from the identity. Training alternates
 ``map_steps`` AdamW steps on ``T`` with one step on ``f`` (with ``lr_f = critic_lr_ratio * lr_T <
-lr_T``, notes §1.5), on a fresh independent pairing ``(X̄, Y)`` at every step. The analysis is one
+lr_T``, notes §1.5), on a fresh independent pairing ``(X̄, Y)`` at every step. The joint pairs are
+kernel-smoothed (``smoothing``, as the interpolants' targets are): the empirical joint's conditional at
+an observed ``y^i`` is the single point ``x^i``, and a map trained on towards it, step after step, shrank
+Lorenz-63 ensembles to one mode within 20 steps. The price is a known bias: the smoothed joint's
+correlation is (1 − h²) times the true one, so a posterior with correlation ρ² between x and y has its
+variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %). The analysis is one
 network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
 ``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from .. import nn as gnn
-from ..params import int_range, like, log_range, param
+from ..params import int_range, like, linear_range, log_range, param
 from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams
 
 __all__ = ["OTF", "OTFParams"]
@@ -37,7 +43,7 @@ class OTFParams(NetParams, TrainingParams):
     spinup_iters: int = like(TrainingParams, "spinup_iters", 500, doc="outer iterations at the first analysis step")
     online_iters: int = like(TrainingParams, "online_iters", 32, doc="outer iterations at each later step")
     lr: float = like(TrainingParams, "lr", 3e-3, doc="spin-up learning rate of the map T")
-    online_lr: float = like(TrainingParams, "online_lr", 1e-3, doc="online learning rate of the map T")
+    online_lr: float = like(TrainingParams, "online_lr", 3e-4, doc="online learning rate of the map T")
     online_schedule: str = like(TrainingParams, "online_schedule", "cosine",
                                 doc="online schedule: cosine decays to zero within each step (issue 12)")
     grad_clip: float = like(TrainingParams, "grad_clip", 1.0, doc="gradient-norm clip per network (0 = off)")
@@ -49,6 +55,9 @@ class OTFParams(NetParams, TrainingParams):
                                                           "of the map's weights over its training steps (0 = off)")
     gradient_map: bool = param(False, doc="T = x + ∇ₓψ(x, y) for a scalar network ψ (closed-form gradient): "
                                           "a symmetric Jacobian, as every Brenier map has")
+    smoothing: float = param(0.15, lo=0.0, hi=0.9, doc="kernel bandwidth h of the joint pairs: (X, Y) become "
+                             "√(1−h²)(X, Y) + hξ (standardised units), so that no pair is its own posterior "
+                             "(without it the online steps collapsed Lorenz-63 ensembles)")
     affine: bool = param(False, doc="an affine path in T and a quadratic form in f (zero at start): the "
                                     "Gaussian case's exact map and critic, so the networks learn only the rest")
 
@@ -64,7 +73,7 @@ class OTF(LearnedFilter):
     online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(200, 2000, log=True),
                                "map_steps": int_range(1, 8), "critic_lr_ratio": log_range(0.1, 1.0),
-                               "critic_width": int_range(32, 192, log=True)},
+                               "critic_width": int_range(32, 192, log=True), "smoothing": linear_range(0.0, 0.3)},
                     "stage2": ONLINE_SPACE}
 
     @classmethod
@@ -131,6 +140,8 @@ class OTF(LearnedFilter):
         for k in range(iters):
             for _ in range(p.map_steps):
                 xj, yj, xbar = self.independent_pairs(x, y, batch)
+                if p.smoothing > 0:
+                    xj, yj = self._smooth(xj), self._smooth(yj)
                 tx = self.apply_map(xbar, yj)
                 loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
                 _step(opt_t, t_params, loss_t, cfg_t.grad_clip)
@@ -147,6 +158,11 @@ class OTF(LearnedFilter):
                 gnn.check_finite(saddle[max(0, k - 63):k + 1], where, self.step, k)
         tail = saddle[-max(1, iters // 10):]
         return {"saddle_train": float(tail.mean())}
+
+    def _smooth(self, v: torch.Tensor) -> torch.Tensor:
+        """``√(1−h²) v + h ξ``: keeps each standardised coordinate's mean and variance."""
+        h = self.params.smoothing
+        return math.sqrt(1 - h * h) * v + h * torch.randn(v.shape, generator=self.gen, device=self.device)
 
     @torch.no_grad()
     def saddle_value(self, x: torch.Tensor, y: torch.Tensor) -> float:
