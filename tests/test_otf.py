@@ -230,12 +230,14 @@ def test_gradient_map_and_quadratic_form_are_exact_gradients():
 def test_map_variants_recover_the_gaussian_brenier_map(variant):
     """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights) still
     learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior std on the bulk at
-    N = 2000 (measured 2.6-3.2 %, as the default; at N = 1000 8 %). Catches an option that is wired in
+    N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %; 2.6-3.2 % after 300, as the default).
+    Catches an option that is wired in
     but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
     updated: that map stays the identity, 100 % off)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(2000, np.random.default_rng(3))
-    xa = gf.filters.make("otf", seed=0, **FAST, **variant).assimilate(x, y, np.array([prob.y_obs]))
+    short = {**FAST, "spinup_iters": 150}   # half the budget of the default's test: the suite's time
+    xa = gf.filters.make("otf", seed=0, **short, **variant).assimilate(x, y, np.array([prob.y_obs]))
     exact = prob.ot_map(x, np.array([[prob.y_obs]]))
     bulk = np.abs(x[:, 0]) < 2.0
     rms = np.sqrt(np.mean((xa[bulk] - exact[bulk]) ** 2))
