@@ -13,8 +13,8 @@ kernel-smoothed (``smoothing``, as the interpolants' targets are): the empirical
 an observed ``y^i`` is the single point ``x^i``, and a map trained on towards it, step after step, shrank
 Lorenz-63 ensembles to one mode within 20 steps. The price is a known bias: the smoothed joint's
 correlation is (1 − h²) times the true one, so a posterior with correlation ρ² between x and y has its
-variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %). The analysis is one
-network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
+variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %).
+The analysis is one network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
 ``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
 """
 from __future__ import annotations
