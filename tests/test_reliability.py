@@ -331,31 +331,18 @@ def test_a_sweep_killed_midway_keeps_each_finished_record_once_and_a_rerun_compl
     assert all(r["wall_seconds"] == kept[r["hash"]] for r in after if r["hash"] in kept)  # not redone
 
 
-def _spawned_workers(parent: int) -> list[int]:
-    """Pids of the multiprocessing workers (``spawn_main`` in their command line) whose parent is ``parent``."""
+def _spawned_workers(parent: int, tag: str | None = None) -> list[int]:
+    """Pids of the multiprocessing workers (``spawn_main`` in their command line) whose parent is ``parent``
+    and, given ``tag``, whose environment holds it (``parent = 1``, a tag: this test's orphans)."""
     pids = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-            cmd = (stat.parent / "cmdline").read_bytes()
+            found = ppid == parent and b"spawn_main" in (stat.parent / "cmdline").read_bytes() and \
+                (tag is None or tag.encode() in (stat.parent / "environ").read_bytes())
         except (OSError, ValueError, IndexError):
             continue
-        if ppid == parent and b"spawn_main" in cmd:
-            pids.append(int(stat.parent.name))
-    return pids
-
-
-def _orphans(tag: str) -> list[int]:
-    """Pids of multiprocessing workers re-parented to init whose environment holds ``tag``."""
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
-            found = b"spawn_main" in (stat.parent / "cmdline").read_bytes() and \
-                tag.encode() in (stat.parent / "environ").read_bytes()
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == 1 and found:
+        if found:
             pids.append(int(stat.parent.name))
     return pids
 
@@ -382,10 +369,14 @@ def test_a_stopped_command_leaves_no_pool_worker_running(tmp_path, sig):
     assert proc.wait(timeout=30) == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
     if sig == signal.SIGTERM:
         assert "terminated" in proc.stderr.read().decode()
+
+    def survivors() -> list[int]:
+        return sorted({w for w in workers if Path(f"/proc/{w}").exists()} | set(_spawned_workers(1, str(tmp_path))))
+
     deadline = time.time() + (10 if sig == signal.SIGTERM else 60)   # a loaded machine imports slowly
-    while time.time() < deadline and (any(Path(f"/proc/{w}").exists() for w in workers) or _orphans(str(tmp_path))):
+    while time.time() < deadline and survivors():
         time.sleep(0.1)
-    alive = sorted({w for w in workers if Path(f"/proc/{w}").exists()} | set(_orphans(str(tmp_path))))
+    alive = survivors()
     for w in alive:
         os.kill(w, signal.SIGKILL)
     assert not alive, f"workers {alive} outlived the stopped command"

@@ -181,7 +181,7 @@ class InterpolantFilter(LearnedFilter):
         # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
         z = torch.randn(x1.shape, generator=self.gen, device=self.device)
         if h > 0:
-            x1 = math.sqrt(1.0 - h * h) * x1 + h * torch.randn(x1.shape, generator=self.gen, device=self.device)
+            x1 = self.kernel_smooth(x1, h)
         return x1, x0, tau, z
 
     def _loss(self, net, yb: torch.Tensor, x1: torch.Tensor, x0: torch.Tensor, tau: torch.Tensor,

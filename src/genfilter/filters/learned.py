@@ -332,6 +332,11 @@ class LearnedFilter(Filter):
         return h.hexdigest()
 
     # -- helpers for subclasses -----------------------------------------------------------------
+    def kernel_smooth(self, v: torch.Tensor, h: float) -> torch.Tensor:
+        """``√(1−h²) v + h ξ`` (ξ standard normal, from the filter's generator): a kernel-smoothed draw
+        that keeps each standardised coordinate's mean and variance."""
+        return math.sqrt(1.0 - h * h) * v + h * torch.randn(v.shape, generator=self.gen, device=self.device)
+
     def batch_indices(self, n: int, size: int) -> torch.Tensor:
         """``size`` (capped at n) distinct random indices in [0, n) from the filter's generator."""
         size = min(size, n)

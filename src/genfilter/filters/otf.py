@@ -20,7 +20,6 @@ The analysis is one network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import torch
@@ -141,7 +140,7 @@ class OTF(LearnedFilter):
             for _ in range(p.map_steps):
                 xj, yj, xbar = self.independent_pairs(x, y, batch)
                 if p.smoothing > 0:
-                    xj, yj = self._smooth(xj), self._smooth(yj)
+                    xj, yj = self.kernel_smooth(xj, p.smoothing), self.kernel_smooth(yj, p.smoothing)
                 tx = self.apply_map(xbar, yj)
                 loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
                 _step(opt_t, t_params, loss_t, cfg_t.grad_clip)
@@ -158,11 +157,6 @@ class OTF(LearnedFilter):
                 gnn.check_finite(saddle[max(0, k - 63):k + 1], where, self.step, k)
         tail = saddle[-max(1, iters // 10):]
         return {"saddle_train": float(tail.mean())}
-
-    def _smooth(self, v: torch.Tensor) -> torch.Tensor:
-        """``√(1−h²) v + h ξ``: keeps each standardised coordinate's mean and variance."""
-        h = self.params.smoothing
-        return math.sqrt(1 - h * h) * v + h * torch.randn(v.shape, generator=self.gen, device=self.device)
 
     @torch.no_grad()
     def saddle_value(self, x: torch.Tensor, y: torch.Tensor) -> float:
