@@ -14,7 +14,7 @@ import pytest
 import torch
 from scipy import special
 
-from genfilter.integrate import ODE_SOLVERS, SDE_SOLVERS, odeint, sdeint
+from genfilter.integrate import ODE_SOLVERS, SDE_SOLVERS, odeint, odeint_adaptive, sdeint
 
 M0, S0, M1, S1 = 0.0, 1.0, 3.0, 0.5
 
@@ -164,3 +164,43 @@ def test_unknown_method_and_bad_steps_raise():
         odeint(lambda t, x: x, x, steps=0)
     with pytest.raises(ValueError):
         sdeint(lambda t, x: x, lambda t: 1.0, x, steps=4, method="milstein")
+
+
+def _to_narrow_target(s1: float):
+    """The exact flow-matching field from N(0, 1) to N(3, s1²) (notes §2.3)."""
+    def b(t, x):
+        var = (1 - t) ** 2 + t**2 * s1**2
+        return 3.0 + (t * s1**2 - (1 - t)) / var * (x - 3.0 * t)
+
+    return b
+
+
+def test_adaptive_heun_follows_its_tolerance():
+    """Step-size-controlled Heun on a target 20x narrower than the source: five equal steps land at
+    2.2x its std, the controlled ones at tolerance 10⁻² within 10 % (measured +6.6 %, 9 steps) and
+    at 10⁻³ within 2 % (+1.1 %, 16 steps); it always ends exactly at τ = 1 and honours min_steps.
+    Catches an error estimate of the wrong size (too few steps: the first bound fails), steps that
+    are accepted without the check, or a last step that stops short of (or past) τ = 1."""
+    x0, b = source_quantiles(2000), _to_narrow_target(0.05)
+    assert float(odeint(b, x0, steps=5, method="heun").std()) / 0.05 > 2.0
+    results = {}
+    for tol in (1e-2, 1e-3):
+        ts = []
+        x, n = odeint_adaptive(lambda t, x: (ts.append(t), b(t, x))[1], x0, tol=tol, min_steps=5)
+        results[tol] = (abs(float(x.std()) / 0.05 - 1), n)
+        assert max(ts) == pytest.approx(1.0) and abs(float(x.mean()) - 3.0) < 1e-3
+    assert results[1e-2][0] < 0.10 and results[1e-3][0] < 0.02, results
+    assert 5 < results[1e-2][1] < results[1e-3][1] < 40, results
+    assert odeint_adaptive(b, x0, tol=1.0, min_steps=12)[1] >= 12
+
+
+def test_adaptive_heun_rejects_bad_settings_and_names_a_stall():
+    """A tolerance <= 0 or min_steps > max_steps is a ValueError; a budget of attempts too small to
+    reach τ = 1 is a RuntimeError that says where it stopped, not a silently short integration."""
+    x0, b = source_quantiles(200), _to_narrow_target(0.05)
+    with pytest.raises(ValueError):
+        odeint_adaptive(b, x0, tol=0.0)
+    with pytest.raises(ValueError):
+        odeint_adaptive(b, x0, tol=1e-2, min_steps=10, max_steps=5)
+    with pytest.raises(RuntimeError, match="did not reach"):
+        odeint_adaptive(b, x0, tol=1e-6, min_steps=2, max_steps=4)

@@ -66,15 +66,19 @@ class ExactGaussianFields(torch.nn.Module):
         return b, (gamma(t, eps) / var * dx if need_eta else None)
 
 
-def _exact_transport(name, n, seed=0, **kw):
-    """The filter's own transport (its defaults: Heun, 5 steps) on the exact fields, from n prior
-    quantiles at y_obs = 1: returns (analysis, exact posterior mean, variance)."""
+def _exact_transport(name, n, seed=0, info=None, **kw):
+    """The filter's own transport (its defaults) on the exact fields, from n prior quantiles at
+    y_obs = 1: returns (analysis, exact posterior mean, variance); fills ``info`` with the filter's
+    ``transport_info``."""
     prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
     flt = gf.filters.make(name, seed=seed, **kw)
     flt.net, flt.ema = ExactGaussianFields(flt.params.eps, prob.gamma), None
     u = (np.arange(n) + 0.5) / n
     x = torch.tensor(math.sqrt(2) * special.erfinv(2 * u - 1))[:, None]
+    flt.transport_info = {}
     xa = flt.transport(x, None, torch.tensor([[prob.y_obs]], dtype=torch.float64))
+    if info is not None:
+        info.update(flt.transport_info)
     return xa[:, 0].numpy(), *prob.posterior_moments()
 
 
@@ -92,12 +96,22 @@ def test_sde_transport_with_exact_fields_hits_posterior(lam):
 
 @pytest.mark.parametrize("name", ["fmf", "sif-ode"])
 def test_ode_transport_with_exact_fields_hits_posterior(name):
-    """FMF's and SIF-ODE's transport at their defaults on the exact fields: deterministic (prior
-    quantiles), mean within 0.005 and variance within 5 % of N(0.8, 0.2) (measured +2.4 % and
-    +3.4 %, Heun's 5-step bias). Catches a wrong head, time grid or stepper in the ODE path."""
-    xa, mean, var = _exact_transport(name, 20_000)
+    """FMF's and SIF-ODE's transport on the exact fields: deterministic (prior quantiles), mean
+    within 0.005 of N(0.8, 0.2) and its variance within 5 % with 5 equal Heun steps (measured +2.4 %
+    and +3.4 %, Heun's bias), within 2.5 % with their default step-size control (+0.6 % in 17 steps
+    and +1.8 % in 8, recorded in ``transport_info``). Catches a wrong head, time grid or stepper in
+    the ODE path, or a default that does not reach the controlled integrator."""
+    xa, mean, var = _exact_transport(name, 20_000, ode_tol=0.0)
     assert abs(xa.mean() - mean) < 0.005, xa.mean()
     assert abs(xa.var() / var - 1) < 0.05, xa.var() / var
+    info: dict = {}
+    xa, mean, var = _exact_transport(name, 20_000, info=info)
+    assert abs(xa.mean() - mean) < 0.005, xa.mean()
+    assert abs(xa.var() / var - 1) < 0.025, xa.var() / var
+    assert info["ode_steps"] > 5, info
+    with pytest.raises(ValueError, match="ode_solver"):
+        gf.filters.make(name, ode_solver="rk4")
+    assert gf.filters.make(name, ode_solver="rk4", ode_tol=0.0).params.ode_solver == "rk4"
 
 
 def test_gamma_dot_is_the_derivative_of_gamma():
@@ -121,7 +135,9 @@ def test_static_gaussian_posterior_moments(name):
     Catches a wrong conditioning (x̄ paired with its own y gives the prior), a wrong
     interpolant/target, or an SDE drift that widens the posterior (the printed one: +17 %)."""
     prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
-    xa = static_analysis(make(name), prob, 2000, seed=1)
+    # at SIF's smoothing 0.1: FMF's default 0.2 inflates this variance by design, (1-h²)v + h² in
+    # standardised units (+16 % predicted, +11 % measured); OTF's test checks that formula
+    xa = static_analysis(make(name, smoothing=0.1), prob, 2000, seed=1)
     mean, var = prob.posterior_moments()
     assert abs(xa.mean() - mean) < 0.04, xa.mean()
     assert abs(xa.var() / var - 1) < 0.10, xa.var() / var
@@ -177,7 +193,7 @@ def test_sif_with_vanishing_noise_matches_fmf():
     the FMF linear interpolant, or a random stream that differs between the members (Z is drawn
     for every member so the limit is continuous)."""
     prob = problems.BimodalProblem(noise=0.4, y_obs=1.0)
-    short = {"spinup_iters": 300}
+    short = {"spinup_iters": 300, "smoothing": 0.1, "ode_tol": 0.01}   # the members' own defaults differ
     x_f = static_analysis(make("fmf", **short), prob, 1000, seed=4)
     x_s = static_analysis(make("sif-ode", eps=1e-4, denoiser_weight=1.0, **short), prob, 1000, seed=4)
     x_far = static_analysis(make("sif-ode", eps=1.0, **short), prob, 1000, seed=4)

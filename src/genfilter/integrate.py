@@ -13,7 +13,7 @@ from typing import Callable, ClassVar
 
 import torch
 
-__all__ = ["ODE_SOLVERS", "SDE_SOLVERS", "odeint", "sdeint", "Euler", "Heun", "RK4", "EulerMaruyama",
+__all__ = ["ODE_SOLVERS", "SDE_SOLVERS", "odeint", "odeint_adaptive", "sdeint", "Euler", "Heun", "RK4", "EulerMaruyama",
            "StochasticHeun"]
 
 Field = Callable[[float, torch.Tensor], torch.Tensor]
@@ -74,6 +74,39 @@ def odeint(f: Field, x0: torch.Tensor, *, steps: int, method: str = "heun", t0: 
     for k in range(steps):
         x = stepper.step(f, ts[k], x, ts[k + 1] - ts[k])
     return x
+
+
+def odeint_adaptive(f: Field, x0: torch.Tensor, *, tol: float, min_steps: int = 1, max_steps: int = 1000,
+                    t0: float = 0.0, t1: float = 1.0) -> tuple[torch.Tensor, int]:
+    """Heun with step-size control from ``t0`` to ``t1``; returns ``(x, accepted steps)``.
+
+    The local error of a step of length h is estimated by the Heun-Euler difference
+    ``h/2 (k2 - k1)`` and measured as the root mean square over all of ``x`` (every particle and
+    coordinate: the ensemble is one system). A step is accepted where that is at most ``tol`` and
+    the next one is scaled by ``0.9 (tol / err)^(1/2)`` within [0.2, 2]. Steps are never longer than
+    ``(t1 - t0) / min_steps``; more than ``max_steps`` attempts raise ``RuntimeError``.
+    """
+    if not tol > 0:
+        raise ValueError(f"tolerance must be > 0, got {tol}")
+    if min_steps < 1 or max_steps < min_steps:
+        raise ValueError(f"need 1 <= min_steps <= max_steps, got {min_steps} and {max_steps}")
+    span = t1 - t0
+    h_max = span / min_steps
+    t, x, h, accepted = t0, x0, h_max, 0
+    for _ in range(max_steps):
+        h = min(h, t1 - t)
+        k1 = f(t, x)
+        k2 = f(t + h, x + h * k1)
+        err = float(torch.sqrt(torch.mean((0.5 * h * (k2 - k1)) ** 2)))
+        if not err == err:   # NaN: the caller's finiteness checks name it
+            return x + 0.5 * h * (k1 + k2), accepted + 1
+        if err <= tol:
+            t, x, accepted = t + h, x + 0.5 * h * (k1 + k2), accepted + 1
+            if t >= t1 - 1e-12 * abs(span):
+                return x, accepted
+        h = min(h_max, h * min(2.0, max(0.2, 0.9 * (tol / max(err, 1e-300)) ** 0.5)))
+    raise RuntimeError(f"odeint_adaptive: {max_steps} steps did not reach t1 = {t1} at tolerance {tol} "
+                       f"(stopped at t = {t:.4g})")
 
 
 class SdeStepper:

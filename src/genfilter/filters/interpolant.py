@@ -23,11 +23,23 @@ defaults and fails for it; ``tests/test_integrate.py`` checks the integrators on
 mixture and so inherits particle-filter degeneracy; accuracy comes from a smooth field. The shipped
 defaults (measured on the quadratic benchmark, n = 10, N = 10³) use a small network (width 64, two
 residual blocks), a short spin-up (2000 iterations at 10⁻³), a short online refinement (16
-iterations per budget level at 10⁻⁴), Heun with 5 steps, and kernel ``smoothing`` of the training
-targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` in standardised units. This keeps each coordinate's
+iterations per budget level at 10⁻⁴), Heun (5 equal steps for SIF-SDE; step-size control for the ODE
+members, below), and kernel ``smoothing`` of the training
+targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` (FMF 0.2) in standardised units. This keeps each coordinate's
 ensemble mean (0) and variance (1), not the covariance (correlations shrink by ``1−h²``), and a
 conditional mean and variance ``(m, v)`` become ``(√(1−h²) m, (1−h²) v + h²)``. SIF uses ε = 0.5
 (0.2 and 1.0 measured worse).
+
+**Step-size control (ODE members).** FMF and SIF-ODE integrate with Heun whose steps are chosen from
+the Heun-Euler error estimate (``ode_tol = 0.01``, RMS over the ensemble in standardised units; at least
+``steps`` steps; :func:`genfilter.integrate.odeint_adaptive`). Five equal steps were too coarse where
+the posterior's modes are narrow against the forecast: on Lorenz-63 at N = 10³ the transport's error
+dropped a mode now and then, a deterministic flow never regains it, and the ensemble collapsed (seed 2:
+spread 1 from step 30 on, error 5-10). At SIF-ODE's 0.01 the control picks 10-19 steps there, 12-13 on
+the quadratic model (n = 10) and 8 on a static 1-D Gaussian: the cost follows the problem. FMF, whose
+field has no interpolant noise to smooth it, needs more: ``ode_tol = 0.003`` (20-34 steps) and target
+smoothing 0.2 (Lorenz-63, N = 10³, seeds 0-4, mean aa-SW2: 2.96 against 3.93 at 0.01 and 0.1, 4.14 at
+five steps; quadratic n = 10: 0.406 against 0.424; README, Lorenz-63).
 
 * ``fmf``: ε = 0, λ = 0 (linear interpolant, no denoiser head);
 * ``sif-ode``: ε > 0, λ = 0 (the denoiser head is an auxiliary target for the shared trunk);
@@ -42,8 +54,8 @@ import torch
 from torch import nn
 
 from .. import nn as gnn
-from ..integrate import odeint, sdeint
-from ..params import int_range, linear_range, log_range, param
+from ..integrate import odeint, odeint_adaptive, sdeint
+from ..params import int_range, like, linear_range, log_range, param
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
                       TrainingParams)
 
@@ -73,6 +85,9 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
     return eps * (1 - 2 * tau) / (2 * torch.sqrt(tau * (1 - tau)))
 
 
+ODE_TOL = 0.01   # SIF-ODE's step-size control (FMF: 0.003; see the module docstring)
+
+
 @dataclass(frozen=True, kw_only=True)
 class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
@@ -85,7 +100,10 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
     tau_clip: float = param(1e-3, lo=0.0, hi=0.25, doc="δ: training times τ ~ U[δ, 1−δ]")
     ode_solver: str = param("heun", choices=("euler", "heun", "rk4"), doc="ODE stepper at inference")
     sde_solver: str = param("heun", choices=("euler-maruyama", "heun"), doc="SDE stepper (λ > 0)")
-    steps: int = param(5, lo=1, hi=100_000, doc="integration steps over τ in [0, 1] at inference")
+    steps: int = param(5, lo=1, hi=100_000, doc="integration steps over τ in [0, 1] at inference (with ode_tol "
+                       "> 0: the fewest)")
+    ode_tol: float = param(0.0, lo=0.0, hi=1.0, doc="ODE members: local error tolerance of step-size-controlled "
+                           "Heun (RMS over the ensemble, standardised units; 0 = 'steps' equal steps)")
     ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="EMA of weights used for transport (0 = off)")
     smoothing: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
                              "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
@@ -95,6 +113,9 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
         if self.lam > 0 and not (self.eps > 0 and self.denoiser_weight > 0):
             raise ValueError(f"{self._owner()}: lam = {self.lam} > 0 needs eps > 0 and denoiser_weight > 0 "
                              "(the SDE drift uses the learned denoiser)")
+        if self.ode_tol > 0 and self.ode_solver != "heun":
+            raise ValueError(f"{self._owner()}: ode_tol > 0 controls the step of Heun; it needs ode_solver = 'heun', "
+                             f"not {self.ode_solver!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -104,6 +125,9 @@ class FMFParams(InterpolantParams):
     owner = "fmf"
     eps: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for FMF (use sif-ode for ε > 0)")
     lam: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for FMF (use sif-sde for λ > 0)")
+    # without the interpolant's noise the field is rougher: a finer tolerance and wider smoothing
+    ode_tol: float = like(InterpolantParams, "ode_tol", 0.003)
+    smoothing: float = like(InterpolantParams, "smoothing", 0.2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,6 +137,7 @@ class SIFODEParams(InterpolantParams):
     owner = "sif-ode"
     eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
     lam: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for SIF-ODE (use sif-sde for λ > 0)")
+    ode_tol: float = like(InterpolantParams, "ode_tol", ODE_TOL)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -122,6 +147,9 @@ class SIFSDEParams(InterpolantParams):
     owner = "sif-sde"
     eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
     lam: float = param(1.0, lo=0.0, hi=10.0, doc="SDE diffusion multiplier λ (noise λγ(τ)dW)")
+
+
+MAX_ODE_STEPS = 1000   # attempts of the step-size-controlled ODE before it is named a failure
 
 
 class _Fields(nn.Module):
@@ -234,6 +262,10 @@ class InterpolantFilter(LearnedFilter):
             def field(tau: float, xi: torch.Tensor) -> torch.Tensor:
                 return net(xi, y_obs, tau, need_eta=False)[0]
 
+            if p.ode_tol > 0:
+                xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps, max_steps=MAX_ODE_STEPS)
+                self.transport_info = {"ode_steps": steps}
+                return xa
             return odeint(field, x, steps=p.steps, method=p.ode_solver)
 
         lam, n_eps = p.lam, p.eps
