@@ -195,12 +195,14 @@ def test_adaptive_heun_follows_its_tolerance():
 
 
 def test_adaptive_heun_rejects_bad_settings_and_names_a_stall():
-    """A tolerance <= 0 or min_steps > max_steps is a ValueError; a budget of attempts too small to
+    """A tolerance <= 0, min_steps > max_steps or t1 <= t0 is a ValueError; a budget of attempts too small to
     reach τ = 1 is a RuntimeError that says where it stopped, not a silently short integration."""
     x0, b = source_quantiles(200), _to_narrow_target(0.05)
     with pytest.raises(ValueError):
         odeint_adaptive(b, x0, tol=0.0)
     with pytest.raises(ValueError):
         odeint_adaptive(b, x0, tol=1e-2, min_steps=10, max_steps=5)
+    with pytest.raises(ValueError):
+        odeint_adaptive(b, x0, tol=1e-2, t0=1.0, t1=0.0)
     with pytest.raises(RuntimeError, match="did not reach"):
         odeint_adaptive(b, x0, tol=1e-6, min_steps=2, max_steps=4)

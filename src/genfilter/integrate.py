@@ -1,4 +1,4 @@
-"""Fixed-step ODE and SDE integrators over artificial time ``tau in [t0, t1]``.
+"""Fixed-step ODE and SDE integrators, and a step-size-controlled Heun, over artificial time ``tau``.
 
 Used by FMF and SIF (``dx = b dtau`` or ``dx = drift dtau + sigma(tau) dW``); SBF steps its own
 Euler-Maruyama chains on a graded grid (``filters/sbf.py``). Each stepper is a small final class
@@ -90,6 +90,8 @@ def odeint_adaptive(f: Field, x0: torch.Tensor, *, tol: float, min_steps: int = 
         raise ValueError(f"tolerance must be > 0, got {tol}")
     if min_steps < 1 or max_steps < min_steps:
         raise ValueError(f"need 1 <= min_steps <= max_steps, got {min_steps} and {max_steps}")
+    if not t1 > t0:
+        raise ValueError(f"odeint_adaptive integrates forwards: need t1 > t0, got {t0} and {t1}")
     span = t1 - t0
     h_max = span / min_steps
     t, x, h, accepted = t0, x0, h_max, 0
