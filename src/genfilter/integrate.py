@@ -9,6 +9,7 @@ of its own. Everything runs on whatever device/dtype ``x`` has.
 """
 from __future__ import annotations
 
+import math
 from typing import Callable, ClassVar
 
 import torch
@@ -99,12 +100,13 @@ def odeint_adaptive(f: Field, x0: torch.Tensor, *, tol: float, min_steps: int = 
         h = min(h, t1 - t)
         k1 = f(t, x)
         k2 = f(t + h, x + h * k1)
+        x_next = x + 0.5 * h * (k1 + k2)
         err = float(torch.sqrt(torch.mean((0.5 * h * (k2 - k1)) ** 2)))
-        if not err == err:   # NaN: the caller's finiteness checks name it
-            return x + 0.5 * h * (k1 + k2), accepted + 1
+        if math.isnan(err):   # the caller's finiteness checks name it
+            return x_next, accepted + 1
         if err <= tol:
-            t, x, accepted = t + h, x + 0.5 * h * (k1 + k2), accepted + 1
-            if t >= t1 - 1e-12 * abs(span):
+            t, x, accepted = t + h, x_next, accepted + 1
+            if t >= t1 - 1e-12 * span:
                 return x, accepted
         h = min(h_max, h * min(2.0, max(0.2, 0.9 * (tol / max(err, 1e-300)) ** 0.5)))
     raise RuntimeError(f"odeint_adaptive: {max_steps} steps did not reach t1 = {t1} at tolerance {tol} "

@@ -85,9 +85,6 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
     return eps * (1 - 2 * tau) / (2 * torch.sqrt(tau * (1 - tau)))
 
 
-ODE_TOL = 0.01   # SIF-ODE's step-size control (FMF: 0.003; see the module docstring)
-
-
 @dataclass(frozen=True, kw_only=True)
 class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
@@ -137,7 +134,7 @@ class SIFODEParams(InterpolantParams):
     owner = "sif-ode"
     eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
     lam: float = param(0.0, lo=0.0, hi=0.0, doc="fixed at 0 for SIF-ODE (use sif-sde for λ > 0)")
-    ode_tol: float = like(InterpolantParams, "ode_tol", ODE_TOL)
+    ode_tol: float = like(InterpolantParams, "ode_tol", 0.01)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,9 +144,6 @@ class SIFSDEParams(InterpolantParams):
     owner = "sif-sde"
     eps: float = param(0.5, lo=1e-8, hi=10.0, doc="interpolant noise level ε > 0")
     lam: float = param(1.0, lo=0.0, hi=10.0, doc="SDE diffusion multiplier λ (noise λγ(τ)dW)")
-
-
-MAX_ODE_STEPS = 1000   # attempts of the step-size-controlled ODE before it is named a failure
 
 
 class _Fields(nn.Module):
@@ -263,7 +257,7 @@ class InterpolantFilter(LearnedFilter):
                 return net(xi, y_obs, tau, need_eta=False)[0]
 
             if p.ode_tol > 0:
-                xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps, max_steps=MAX_ODE_STEPS)
+                xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps)
                 self.transport_info = {"ode_steps": steps}
                 return xa
             return odeint(field, x, steps=p.steps, method=p.ode_solver)
