@@ -19,6 +19,9 @@ from helpers import kalman_run, small_linear_model, static_error
 # small, fast settings shared by the 1-D tests (the defaults are sized for the n = 10 benchmark)
 FAST = dict(width=32, depth=2, steps=20, grid_power=1.5, batch_size=32, spinup_iters=150,
             spinup_stages=4, lr=3e-3)
+# the tests against exact Gaussian moments train on the raw pairs: the default kernel smoothing
+# widens a Gaussian posterior by design (its closed form is tested below)
+EXACT = {**FAST, "smoothing": 0.0}
 
 
 def test_gaussian_bridge_matches_closed_form_coupling_and_hits_both_marginals():
@@ -63,7 +66,7 @@ def test_static_gaussian_posterior_recovered():
     with Y (|corr| < 0.1; measured 0.02, and 0.88 if the tau = 1 pairs keep their own y) with the
     forecast's unit variance. Catches a lost y-conditioning (prior N(0,1)), a reversed direction
     (a forecast-like spread), a transport that stops one step short and a wrong tau = 1 pairing."""
-    flt = gf.filters.make("sbf", seed=0, **FAST)
+    flt = gf.filters.make("sbf", seed=0, **EXACT)
     prob = problems.GaussianProblem(gamma=0.5)
     err, floor, xa = static_error(flt, prob, 2000, seed=0)
     assert abs(xa.mean() - 0.8) < 0.07, xa.mean()
@@ -76,17 +79,32 @@ def test_static_gaussian_posterior_recovered():
     assert 0.8 < x1.var() < 1.2, x1.var()
 
 
+def test_kernel_smoothing_gives_the_smoothed_joints_gaussian_posterior():
+    """Kernel smoothing h trains the bridge on √(1−h²)(X, Y) + hξ in standardised units, whose
+    correlation is (1−h²)ρ. For X ~ N(0,1), Y = X + 0.5 W, y_obs = 1 (ρ = 0.894) and h = 0.4 the
+    analysis is then N(0.672, 0.436) in original units (exact posterior: N(0.8, 0.2)). Measured
+    on seeds 0 / 1 / 2: mean 0.66 / 0.68 / 0.60, variance 0.39 / 0.43 / 0.51; bounds on seed 0:
+    mean within 0.08, variance in [0.35, 0.55]. Catches smoothing that is not applied (variance
+    0.19-0.21 at h = 0) or applied with h² for h (about 0.24)."""
+    flt = gf.filters.make("sbf", seed=0, **{**FAST, "smoothing": 0.4})
+    _, _, xa = static_error(flt, problems.GaussianProblem(gamma=0.5), 2000, seed=0)
+    assert abs(xa.mean() - 0.672) < 0.08, xa.mean()
+    assert 0.35 < xa.var() < 0.55, xa.var()
+
+
 @pytest.mark.benchmark
-def test_static_bimodal_posterior_keeps_both_modes():
+@pytest.mark.parametrize("smoothing, bound", [(0.0, 5.5), (0.15, 7.5)])
+def test_static_bimodal_posterior_keeps_both_modes(smoothing, bound):
     """Y = X^2/2 + 0.4 W, y_obs = 1: modes at +-1.41 with equal mass and only 8 % of the exact mass
     in |x| < 0.5. At each of three seeds (filter and data) each side must hold 40-60 % of the
     particles, each mode's neighbourhood at least 20 %, the trough less than 20 % (measured
-    15 %); the mean aa-SW2 within 5.5× the mean floor (measured 4.8×; single seeds 4.2-5.6×).
-    Catches mode collapse (one side empty) and a unimodal, EnKF-like answer centred at 0 (most
-    mass in the trough; the EnKF scores about 10× the floor)."""
+    15 %); the mean aa-SW2 within ``bound`` × the mean floor: without smoothing measured 4.8×
+    (single seeds 4.2-5.6×), at the default smoothing 0.15, which widens each mode by design,
+    6.3× (5.3-7.0×). Catches mode collapse (one side empty) and a unimodal, EnKF-like answer
+    centred at 0 (most mass in the trough; the EnKF scores about 10× the floor)."""
     errs, floors = [], []
     for seed in range(3):
-        flt = gf.filters.make("sbf", seed=seed, **FAST)
+        flt = gf.filters.make("sbf", seed=seed, **{**FAST, "smoothing": smoothing})
         err, floor, xa = static_error(flt, problems.BimodalProblem(noise=0.4, y_obs=1.0), 2000, seed=seed)
         x = xa[:, 0]
         assert 0.4 <= np.mean(x > 0) <= 0.6, np.mean(x > 0)
@@ -94,7 +112,7 @@ def test_static_bimodal_posterior_keeps_both_modes():
         assert np.mean(np.abs(x) < 0.5) < 0.2, np.mean(np.abs(x) < 0.5)
         errs.append(err)
         floors.append(floor)
-    assert np.mean(errs) < 5.5 * np.mean(floors), (errs, floors)
+    assert np.mean(errs) < bound * np.mean(floors), (errs, floors)
 
 
 @pytest.mark.benchmark
@@ -108,7 +126,7 @@ def test_linear_gaussian_run_stays_within_a_multiple_of_the_floor():
     model = small_linear_model(dim=2, obs_dim=1)
     errors, floors, worst = [], [], 0.0
     for seed in range(2):
-        flt = gf.filters.make("sbf", seed=seed, **{**FAST, "online_iters": 128, "online_lr": 1e-3})
+        flt = gf.filters.make("sbf", seed=seed, **{**EXACT, "online_iters": 128, "online_lr": 1e-3})
         e, f, mean_err, _ = kalman_run(flt, model, n=1000, steps=4, seed=seed)
         errors.append(e)
         floors.append(f)

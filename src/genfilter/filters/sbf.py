@@ -25,6 +25,14 @@ chains the exact reverse-kernel mean gives
 with the drift actually used in the simulated step (stored), and both policies are only ever
 queried at the K labels they were trained on. The analysis runs all K backward steps.
 
+Kernel smoothing (``smoothing`` h, default 0.15): each IPF stage simulates from a fresh smoothed
+copy ``√(1−h²)(X, Y) + hξ`` of the standardised pairs, as OTF trains on. Unsmoothed, the bridge
+follows the empirical joint, whose conditional at an observed ``y`` rests on a few particles, and
+the two sign-symmetric modes of a Lorenz-63 ensemble drift apart (N = 10³, seed 2: share of
+x > 0 0.47 → 0.70 over steps 1-7 against the reference's 0.50, mean aa-SW2 4.37; smoothed 1.89;
+seeds 0-4: 3.91 → 2.52). The price is a wider Gaussian posterior: the smoothed joint's
+correlation is (1−h²)ρ.
+
 Divergence: exact for ``dim_x <= exact_div_max_dim`` and Hutchinson (Rademacher probes) above,
 both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (closed-form forward-mode
 tangents), so the parameter gradient needs only first-order autograd.
@@ -71,6 +79,8 @@ class SBFParams(NetParams, TimeParams, TrainingParams):
     max_trajectories: int = param(4096, lo=2, hi=10**7,
                                   doc="trajectories simulated per half-step (capped at N)")
     ema_decay: float = param(0.99, lo=0.0, hi=0.99999, doc="EMA decay of the sampling policies (0 = off)")
+    smoothing: float = param(0.15, lo=0.0, hi=0.9, doc="kernel bandwidth h of the joint pairs: (X, Y) become "
+                             "√(1−h²)(X, Y) + hξ (standardised units) before each half-step's simulation")
     confine: bool = param(True, doc="keep the backward chain, at each grid time, inside the box of the forward "
                                     "chain simulated from the joint pairs (the analysis stays in the forecast's range)")
     exact_div_max_dim: int = param(4, lo=0, hi=10**4,
@@ -266,7 +276,10 @@ class SBF(LearnedFilter):
         n = x.shape[0]
         m = min(n, p.max_trajectories)
         last_b, last_f = [], []
+        x0, y0 = x, y
         for s in range(stages):
+            if p.smoothing > 0:   # a fresh kernel-smoothed copy of the pairs per stage
+                x, y = self.kernel_smooth(x0, p.smoothing), self.kernel_smooth(y0, p.smoothing)
             if br.trained_bwd:  # a fresh bridge starts from Z ≡ 0: no forward half-step
                 sig = derangement(n, self.gen)  # tau = 1 pairs (X^σ(i), Y^i)
                 keep = torch.randperm(n, generator=self.gen, device=self.device)[:m] if m < n else None
