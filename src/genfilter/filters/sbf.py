@@ -276,18 +276,18 @@ class SBF(LearnedFilter):
         n = x.shape[0]
         m = min(n, p.max_trajectories)
         last_b, last_f = [], []
-        x0, y0 = x, y
+        h = p.smoothing
         for s in range(stages):
-            if p.smoothing > 0:   # a fresh kernel-smoothed copy of the pairs per stage
-                x, y = self.kernel_smooth(x0, p.smoothing), self.kernel_smooth(y0, p.smoothing)
+            # a fresh kernel-smoothed copy of the pairs per stage
+            xs, ys = (self.kernel_smooth(x, h), self.kernel_smooth(y, h)) if h > 0 else (x, y)
             if br.trained_bwd:  # a fresh bridge starts from Z ≡ 0: no forward half-step
                 sig = derangement(n, self.gen)  # tau = 1 pairs (X^σ(i), Y^i)
                 keep = torch.randperm(n, generator=self.gen, device=self.device)[:m] if m < n else None
-                yi = y if keep is None else y[keep]
-                xi = x[sig] if keep is None else x[sig[keep]]
+                yi = ys if keep is None else ys[keep]
+                xi = xs[sig] if keep is None else xs[sig[keep]]
                 last_f = br.train_forward(xi, yi, iters, cfg, where=self.where(), step=self.step)
             i = torch.randperm(n, generator=self.gen, device=self.device)[:m]  # tau = 0 pairs
-            last_b = br.train_backward(x[i], y[i], iters, cfg, where=self.where(), step=self.step)
+            last_b = br.train_backward(xs[i], ys[i], iters, cfg, where=self.where(), step=self.step)
         return {"stages": stages, "loss_backward": last_b[-1] if last_b else None,
                 "loss_forward": last_f[-1] if last_f else None}
 
