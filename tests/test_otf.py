@@ -258,3 +258,32 @@ def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
     ratio = float(np.mean(r.error) / np.mean(r.floor))
     print("otf linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
     assert ratio < 4.5, ratio
+
+
+def test_decorrelated_map_at_the_identity_is_the_enkf_analysis():
+    """With ``decorrelate`` the filter transports u = x − K y and adds K y_obs back, so an untrained map
+    (the identity: T's output layer starts at zero) must give exactly the stochastic EnKF's analysis
+    x + K (y_obs − y) on the same pairs. Catches K y_obs left out (the mean stays at the forecast's),
+    the wrong sign of either term, or a gain estimated on other pairs than the EnKF's."""
+    model = gf.models.make("linear-gaussian", dim=4, obs_dim=2)
+    rng = np.random.default_rng(0)
+    x = model.sample_initial(500, rng)
+    y = model.observe(x, rng)
+    y_obs = y[0] + 1.5
+    xa = gf.filters.make("otf", seed=0, spinup_iters=0, decorrelate=True).assimilate(x, y, y_obs)
+    xe = gf.filters.make("enkf").assimilate(x, y, y_obs)
+    assert np.abs(xe - x).max() > 0.1                      # the update is not trivial
+    assert np.allclose(xa, xe, atol=1e-4 * np.abs(xe).max()), np.abs(xa - xe).max()
+
+
+def test_decorrelated_linear_gaussian_cycle_meets_issue_12s_target():
+    """The same cycle as above with ``decorrelate``: on a linear-Gaussian model u = x − K y is independent
+    of y, so the map has only the identity to learn; the error must be within 2.0× the Kalman floor
+    (issue 12's target; measured 1.59 on this seed, 1.82 over seeds 0-2, against 3.65 without it)."""
+    from genfilter.experiment.run import run
+
+    model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
+    r = run(model, gf.filters.make("otf", seed=0, decorrelate=True), 2000, 10, seed=0, keep_particles=False)
+    ratio = float(np.mean(r.error) / np.mean(r.floor))
+    print("otf decorrelated linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
+    assert ratio < 2.0, ratio

@@ -208,3 +208,18 @@ def test_cost_model_calibration_from_stored_records(tmp_path):
     assert fixed["core_hours"] - plain["core_hours"] == pytest.approx(extra)
     with pytest.raises(ValueError, match="no finished run records"):
         calibration(tmp_path / "empty")
+
+
+def test_the_first_trial_is_the_defaults_as_a_run_resolves_them():
+    """A study's first trial must be what an untuned run uses at the study's size and level: at
+    N = 10^4 the size rule doubles OTF's widths (written: 64), and at level 16 OTF's online rate is
+    the written one × 32 / 128. Catches a first trial that pins the written values, so that the
+    presets are compared with a filter nobody runs."""
+    run_params = filters.make("otf", budget=16)
+    model = models.make("quadratic", dim=10)
+    run_params = run_params.configure(model.dim_x, model.dim_y, 10_000)
+    first = T._defaults_in_space(T.TuneSetup(filter="otf"))
+    assert first["width"] == first["critic_width"] == run_params.width == 128
+    stage2 = T._defaults_in_space(T.TuneSetup(filter="otf", stage=2, budget=16,
+                                              base=filters.make("otf").params.as_dict()))
+    assert stage2["online_lr"] == pytest.approx(run_params.online_lr) == pytest.approx(3e-4 * 32 / 128)

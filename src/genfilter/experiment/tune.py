@@ -187,10 +187,22 @@ def open_study(setup: TuneSetup, storage: str = DEFAULT_STORAGE, *, sampler: str
 
 
 def _defaults_in_space(setup: TuneSetup) -> dict[str, Any]:
-    """The filter's defaults (under ``base``), clipped into the space: the first trial of a study."""
-    from .. import filters
+    """The filter's defaults (under ``base``) as a run at the setup's size and level resolves them (a
+    learned filter's size rule: at N = 10^4 its widths double; OTF's online rate follows the level),
+    clipped into the space: the first trial of a study. Written values would pin what the rule
+    changes, and the trial would not be the defaults."""
+    from .. import filters, models
 
-    params = filters.get_class(setup.filter).Params.from_overrides(setup.base).as_dict()
+    kw = dict(setup.base)
+    if setup.budget is not None:     # stage 2: the level's own online settings (OTF's rate follows the level)
+        kw.pop("online_iters", None)
+        kw = {k: v for k, v in kw.items() if k not in setup.dims()}
+        kw["budget"] = setup.budget
+    flt = filters.make(setup.filter, **kw)
+    if hasattr(flt, "configure"):
+        model = models.make(setup.model, **setup.model_params)
+        flt.configure(model.dim_x, model.dim_y, setup.n_particles)
+    params = flt.params.as_dict()
     out = {}
     for key, dim in setup.dims().items():
         v = params[key]

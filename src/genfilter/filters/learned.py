@@ -40,6 +40,7 @@ from ..nn.pairs import independent_pairs
 from ..nn.train import EarlyStopping, OptimConfig
 from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
+from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
@@ -91,6 +92,9 @@ class TrainingParams(FilterParams):
     schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
     online_schedule: str = param("constant", choices=("cosine", "constant"),
                                  doc="online learning-rate schedule (cosine: decays to zero within each step)")
+    decorrelate: bool = param(False, doc="learn the transport of u = x − K y, K the ensemble's linear regression of x "
+                                         "on y (the EnKF gain), and add K y_obs back: the map learns only what a "
+                                         "linear update misses (on a Gaussian problem, nothing)")
     sizing: str = param("auto", choices=("auto", "fixed"),
                         doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
                             "filter's size_rule; fixed: the defaults as written, at every size")
@@ -286,9 +290,12 @@ class LearnedFilter(Filter):
         spinup = not self.built
         if spinup:   # from the written settings: the same result as run's own call, or the data's size
             self.configure(n, m, x.shape[0])
+        p = self.params
+        gain = ensemble_gain(x, y) if p.decorrelate else None
+        if gain is not None:
+            x = x - y @ gain.T
         std = Standardizer(x, y)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
-        p = self.params
         iters = p.spinup_iters if spinup else p.online_iters
         key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None
         if key is not None and key in _SPINUPS:
@@ -319,7 +326,8 @@ class LearnedFilter(Filter):
         self.standardizer = std
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
                      "transport_seconds": t2 - t1, **log, **self.transport_info}
-        return std.x_inverse(out)
+        xa = std.x_inverse(out)
+        return xa if gain is None else xa + y_obs @ gain.T
 
     def _spinup_key(self, xs: torch.Tensor, ys: torch.Tensor) -> str:
         """What decides the spin-up: class, every setting but the online ones, seed, device, the pairs."""
