@@ -150,6 +150,18 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
     assert row["default aa-SW2"] == pytest.approx(float(np.mean(plain.error)), rel=1e-9)
     assert len(list((tmp_path / "check" / "runs").glob("*.json"))) == 2
     assert T.compare_preset("fmf", [str(path)], **kw) == [row]
+    # `tune preset` skips an entry that holds the incumbent, but not one of other settings under the same
+    # study name and counts (a fresh study after the filter changed)
+    from argparse import Namespace
+
+    from genfilter._cli_tune import _preset_current
+
+    args = Namespace(name="tiny-L1", out=str(tmp_path), storage=storage)
+    assert _preset_current(s2, args)
+    data = json.loads(path.read_text())
+    data["filters"]["fmf"]["params"]["width"] += 1
+    path.write_text(json.dumps(data))
+    assert not _preset_current(s2, args)
 
 
 def test_a_diverging_trial_is_failed_with_its_reason(storage, tmp_path):

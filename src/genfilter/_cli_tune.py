@@ -113,7 +113,8 @@ def cmd_tune(args) -> int:
 
 
 def _preset_current(setup, args) -> bool:
-    """True if the preset already holds this study's incumbent (same study, trial and trial count)."""
+    """True if the preset already holds this study's incumbent (same study, trial, trial count and
+    settings: a fresh study of the same name, after a filter changed, has the same counts)."""
     from .experiment import tune as T
 
     path = T.preset_file(setup, args.name, Path(args.out) if args.out else None)
@@ -124,9 +125,13 @@ def _preset_current(setup, args) -> bool:
         return False
     study = T.open_study(setup, args.storage, create=False)
     finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
-    src = entry.get("source", {})
+    src, best = entry.get("source", {}), T.incumbent(study)
+    # the settings as write_preset stores them; a field added to the filter after the trial ran is not in
+    # its params, and the entry may pin it by hand (the value that keeps the tuned behaviour)
+    params = {k: v for k, v in best["params"].items() if k != "online_iters"}
+    stored = {k: v for k, v in entry.get("params", {}).items() if k in params}
     return (src.get("study") == study.study_name and src.get("trials") == len(finished)
-            and src.get("trial") == T.incumbent(study)["number"])
+            and src.get("trial") == best["number"] and stored == json.loads(json.dumps(params, default=str)))
 
 
 def _report(setup, args) -> None:
