@@ -167,12 +167,17 @@ def _check(args) -> int:
             "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}"} for r in rows],
           f"tune check: {args.filter}, defaults (d) vs preset (p), N = {args.N}, seeds {args.seeds}")
     if args.json:
+        import fcntl
+
         path = Path(args.json)
-        old = json.loads(path.read_text()) if path.exists() else []
-        keep = [r for r in old if r.get("filter") != args.filter or r.get("preset") not in {x["preset"] for x in rows}]
-        path.write_text(json.dumps(keep + rows, indent=1, default=str))
         md = path.with_suffix(".md")
-        md.write_text(check_markdown(keep + rows))
+        with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:   # checks of other levels write too
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            old = json.loads(path.read_text()) if path.exists() else []
+            done = {x["preset"] for x in rows}
+            keep = [r for r in old if r.get("filter") != args.filter or r.get("preset") not in done]
+            path.write_text(json.dumps(keep + rows, indent=1, default=str))
+            md.write_text(check_markdown(keep + rows))
         warn(f"wrote {path} and {md}")
     return 0
 
