@@ -167,12 +167,11 @@ def _check(args) -> int:
             "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}"} for r in rows],
           f"tune check: {args.filter}, defaults (d) vs preset (p), N = {args.N}, seeds {args.seeds}")
     if args.json:
-        import fcntl
+        from .presets import file_lock
 
         path = Path(args.json)
         md = path.with_suffix(".md")
-        with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:   # checks of other levels write too
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with file_lock(path):   # checks of other levels write too
             old = json.loads(path.read_text()) if path.exists() else []
             done = {x["preset"] for x in rows}
             keep = [r for r in old if r.get("filter") != args.filter or r.get("preset") not in done]

@@ -193,10 +193,10 @@ def _defaults_in_space(setup: TuneSetup) -> dict[str, Any]:
     changes, and the trial would not be the defaults."""
     from .. import filters, models
 
+    dims = setup.dims()
     kw = dict(setup.base)
     if setup.budget is not None:     # stage 2: the level's own online settings (OTF's rate follows the level)
-        kw.pop("online_iters", None)
-        kw = {k: v for k, v in kw.items() if k not in setup.dims()}
+        kw = {k: v for k, v in kw.items() if k not in dims and k != "online_iters"}
         kw["budget"] = setup.budget
     flt = filters.make(setup.filter, **kw)
     if hasattr(flt, "configure"):
@@ -204,7 +204,7 @@ def _defaults_in_space(setup: TuneSetup) -> dict[str, Any]:
         flt.configure(model.dim_x, model.dim_y, setup.n_particles)
     params = flt.params.as_dict()
     out = {}
-    for key, dim in setup.dims().items():
+    for key, dim in dims.items():
         v = params[key]
         if key == "online_batch_size" and v == 0:     # 0 means "as the spin-up"
             v = params["batch_size"]

@@ -8,12 +8,13 @@ preset reached when it was made (DAPPER's habit), so a user can see what to expe
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 HERE = Path(__file__).resolve().parent
 
-__all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry", "list_presets"]
+__all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry", "list_presets", "file_lock"]
 
 
 def preset_path(preset: str) -> Path:
@@ -42,21 +43,31 @@ def load_preset(name: str, preset: str, params_cls) -> Any:
     return params_cls.from_overrides(data[name].get("params", {}))
 
 
-def write_preset_entry(path: str | Path, name: str, params: dict, expected: dict, source: str) -> None:
-    """Add or replace one filter's entry in a preset file, atomically."""
+@contextmanager
+def file_lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (through the sibling file ``PATH.lock``) for a read-modify-write
+    that other processes may do at the same time (tuners of other filters, checks of other levels).
+    The lock file stays: removing it would let a waiting process lock a file that a new one no longer sees."""
     import fcntl
-    import os
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:   # tuners of other filters write too
+    with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def write_preset_entry(path: str | Path, name: str, params: dict, expected: dict, source: str) -> None:
+    """Add or replace one filter's entry in a preset file, atomically."""
+    import os
+
+    path = Path(path)
+    with file_lock(path):
         data = json.loads(path.read_text()) if path.exists() else {"filters": {}}
         data.setdefault("filters", {})[name] = {"params": params, "expected": expected, "source": source}
         tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
         tmp.replace(path)
-    path.with_suffix(path.suffix + ".lock").unlink(missing_ok=True)
 
 
 def list_presets() -> dict[str, dict[str, Any]]:
