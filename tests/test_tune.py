@@ -235,3 +235,18 @@ def test_the_first_trial_is_the_defaults_as_a_run_resolves_them():
     stage2 = T._defaults_in_space(T.TuneSetup(filter="otf", stage=2, budget=16,
                                               base=filters.make("otf").params.as_dict()))
     assert stage2["online_lr"] == pytest.approx(run_params.online_lr) == pytest.approx(3e-4 * 32 / 128)
+
+
+def test_paired_change_judges_the_preset_by_seed_differences():
+    """A preset that loses on every seed by a little is 'worse' although its mean lies inside the
+    defaults' seed spread (SBF's level-0 check: +4 % on each seed); one that wins on some seeds and
+    loses on others by as much is 'no worse'. Catches an unpaired comparison or a sign error."""
+    from genfilter.experiment.tune import paired_change
+
+    default = [0.65, 0.48, 0.54, 0.47]
+    steady = paired_change(default, [x + 0.025 for x in default])
+    assert steady["verdict"] == "worse" and steady["change"] == pytest.approx(0.025 / np.mean(default))
+    mixed = paired_change(default, [0.70, 0.43, 0.59, 0.42])
+    assert mixed["verdict"] == "no worse" and abs(mixed["change"]) < 1e-9
+    assert paired_change(default, [x - 0.05 for x in default])["verdict"] == "no worse"
+    assert paired_change([0.5], [0.6])["change sem"] is None

@@ -6,6 +6,7 @@ DIR=tuning/quadratic-N10000
 TRIALS1=${TRIALS1:-4}              # stage 1 trials (the first is the defaults)
 SEEDS=${SEEDS:-1000,1001}          # tuning seeds (common random numbers for every trial)
 PRESET_FLAGS=${PRESET_FLAGS:-}     # --force: rewrite the preset entries (a re-tune in a fresh study)
+LEVELS2=${LEVELS2:-1 4 16}         # stage-2 budget levels (LEVELS2= re-tunes stage 1 and the level-0 preset only)
 f=$1
 TOP=3
 case $f in   # the slowest filters on this machine: fewer trials (the first stage-2 trial is the defaults)
@@ -32,7 +33,7 @@ esac
 $G tune stage1 "${common[@]}" --trials "$TRIALS1" "${CAP[@]}"
 $G tune preset "${common[@]}" --confirm-top $TOP $PRESET_FLAGS      # level 0: the top 3 stage-1 trials frozen over the cycle; the best
 $G tune report "${common[@]}" --out "$DIR/plots" > "$DIR/report-$f.txt"
-for L in 1 4 16; do
+for L in $LEVELS2; do
   t=${TRIALS2:-2}   # stage 2 trials per level (the first: the defaults)
   if [[ ($f == krf || $f == sbf) && $L != 1 ]]; then t=1; fi
   ob=int-log:64:512; if [[ $f == sbf ]]; then ob=int-log:16:128; fi

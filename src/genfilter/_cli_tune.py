@@ -164,7 +164,8 @@ def _check(args) -> int:
     table([{"level": r["level"], "default aa-SW2": pm(r, "default"), "preset aa-SW2": pm(r, "preset"),
             "default e/f": r["default e/f"], "preset e/f": r["preset e/f"],
             "paper e/f (d/p)": f"{r['default paper e/f']:.2f} / {r['preset paper e/f']:.2f}",
-            "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}"} for r in rows],
+            "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}",
+            "change (paired)": _change(r), "verdict": r.get("verdict", "")} for r in rows],
           f"tune check: {args.filter}, defaults (d) vs preset (p), N = {args.N}, seeds {args.seeds}")
     if args.json:
         from .presets import file_lock
@@ -181,9 +182,18 @@ def _check(args) -> int:
     return 0
 
 
+def _change(r: dict) -> str:
+    """The paired relative change of a check row, e.g. ``-7.1 % ± 3.0``; empty for rows written before it."""
+    if "change" not in r:
+        return ""
+    sem = r.get("change sem")
+    return f"{100 * r['change']:+.1f} %" + (f" ± {100 * sem:.1f}" if sem is not None else "")
+
+
 def check_markdown(rows: list[dict]) -> str:
     """The check rows as a Markdown table: per filter and level, defaults against preset."""
-    head = ("| filter | level | seeds | aa-SW2 default | aa-SW2 preset | error/floor default | error/floor preset "
+    head = ("| filter | level | seeds | aa-SW2 default | aa-SW2 preset | change (paired ± s.e.) | verdict "
+            "| error/floor default | error/floor preset "
             "| paper protocol default | paper protocol preset | online s/step default | online s/step preset |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
 
@@ -193,6 +203,7 @@ def check_markdown(rows: list[dict]) -> str:
 
     for r in sorted(rows, key=lambda r: (r["filter"], r["level"])):
         lines.append(f"| {r['filter']} | {r['level']} | {r['seeds']} | {pm(r, 'default')} | {pm(r, 'preset')} | "
+                     f"{_change(r)} | {r.get('verdict', '')} | "
                      f"{r['default e/f']:.2f} | {r['preset e/f']:.2f} | {r['default paper aa-SW2']:.4f} | "
                      f"{r['preset paper aa-SW2']:.4f} | {r['default online s']:.3g} | {r['preset online s']:.3g} |")
     return "\n".join(lines) + "\n"

@@ -533,6 +533,18 @@ def report(setup: TuneSetup, storage: str = DEFAULT_STORAGE, out_dir: Path | Non
     return rows, paths
 
 
+def paired_change(default: list[float], preset: list[float]) -> dict[str, Any]:
+    """The preset's relative change of aa-SW2 against the defaults, paired by seed (the seeds share
+    truths, so the per-seed differences cancel most of the seed-to-seed spread), its standard error,
+    and a verdict: ``worse`` where the change exceeds twice its standard error, else ``no worse``."""
+    d, p = np.asarray(default, dtype=float), np.asarray(preset, dtype=float)
+    base = float(d.mean())
+    change = float((p - d).mean()) / base
+    sem = float((p - d).std(ddof=1) / np.sqrt(len(d))) / base if len(d) > 1 else None
+    worse = sem is not None and change > 2 * sem
+    return {"change": change, "change sem": sem, "verdict": "worse" if worse else "no worse"}
+
+
 def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
                    n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu", store_dir: Path | None = None,
                    progress: Callable[[str], None] | None = None) -> list[dict]:
@@ -585,5 +597,7 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
                 row[f"{which} {short}"] = float(np.mean(vals))
                 if key == "error" and len(vals) > 1:
                     row[f"{which} sem"] = float(vals.std(ddof=1) / np.sqrt(len(vals)))
+            row[f"{which} per seed"] = [float(s["error"]) for s in summaries]
+        row.update(paired_change(row["default per seed"], row["preset per seed"]))
         rows.append(row)
     return rows
