@@ -218,6 +218,17 @@ def test_cli_bench_dims_reports_each_dimension_and_the_cost_slope(tmp_path, caps
     assert "n=2, N=200" in out and "n=4, N=200" in out and "slope" in out
 
 
+def test_bench_dims_on_the_linear_gaussian_model_observe_half_the_state():
+    """bench --dims on linear-gaussian: m = n/2 at each n unless --obs-dim is given (catches the
+    model's default m = 2 kept at every n, which made n = 8 a different problem from the issue's)."""
+    from genfilter.experiment.bench import bench_specs
+
+    specs = bench_specs(["enkf"], [100], model="linear-gaussian", dims=[4, 8])
+    assert sorted((s.model_params["dim"], s.model_params["obs_dim"]) for s in specs) == [(4, 2), (8, 4)]
+    fixed = bench_specs(["enkf"], [100], model="linear-gaussian", model_params={"obs_dim": 3}, dims=[4, 8])
+    assert {s.model_params["obs_dim"] for s in fixed} == {3}
+
+
 def test_cli_bench_dims_needs_a_model_with_a_dimension(capsys):
     assert main(["bench", "--model", "lorenz63", "--dims", "2,4", "--filters", "enkf"]) == 2
     assert "--dims needs a model with a dimension" in capsys.readouterr().err

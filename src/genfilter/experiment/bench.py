@@ -48,7 +48,8 @@ def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, 
                 model_params: dict | None = None, dims: Sequence[int] | None = None) -> list[RunSpec]:
     """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x n x N x seed, on
     the quadratic model of dimension ``dim`` (or of each of ``dims``) unless ``model``/``model_params``
-    say otherwise (``linear-gaussian`` has the exact Kalman posterior as its reference)."""
+    say otherwise (``linear-gaussian`` has the exact Kalman posterior as its reference; with ``dims``
+    and no ``obs_dim`` given its observation dimension is n/2 at each n)."""
     if dims is not None and model not in DIM_MODELS:
         raise ValueError(f"bench: several dimensions need a model with a dimension parameter {DIM_MODELS}, "
                          f"not {model!r}")
@@ -58,6 +59,8 @@ def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, 
     specs = []
     for d in (dims if dims is not None else [dim]):
         mparams = {"dim": int(d), **(model_params or {})} if model in DIM_MODELS else dict(model_params or {})
+        if dims is not None and model == "linear-gaussian" and "obs_dim" not in (model_params or {}):
+            mparams["obs_dim"] = max(1, int(d) // 2)   # m = n/2 at every n (the model's default m is 2)
         for n in sizes:
             for name in filters:
                 for s in range(seeds):
