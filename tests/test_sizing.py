@@ -53,9 +53,9 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
 
 
-def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf():
+def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf_and_krf():
     """SBF keeps its batch of trajectories, so its online rate falls as sqrt(N / 10^3) below 10^3; an
-    OTF budget level above the written online iterations lowers the rate in proportion. A rate
+    OTF or KRF budget level above the written online iterations lowers the rate in proportion. A rate
     given by the user is kept; FMF's is untouched (catches a rule applied to every filter)."""
     written = gf.filters.make("sbf").nominal.online_lr
     assert gf.filters.make("sbf").configure(3, 1, 100).online_lr == pytest.approx(written * 0.1 ** 0.5)
@@ -66,6 +66,10 @@ def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf():
     assert gf.filters.make("otf", budget=4).configure(10, 5, 1000).online_lr == otf_lr
     assert gf.filters.make("otf", budget=16).configure(10, 5, 1000).online_lr == pytest.approx(otf_lr / 4)
     assert gf.filters.make("otf", budget=16, online_lr=1e-3).configure(10, 5, 1000).online_lr == 1e-3
+    krf_lr = gf.filters.make("krf").nominal.online_lr      # KRF follows the same level rule
+    assert gf.filters.make("krf", budget=4).configure(10, 5, 10**4).online_lr == krf_lr
+    assert gf.filters.make("krf", budget=1).configure(10, 5, 10**4).online_lr == krf_lr
+    assert gf.filters.make("krf", budget=16).configure(10, 5, 10**4).online_lr == pytest.approx(krf_lr / 4)
 
 
 def test_krf_holds_out_pairs_only_where_they_are_few():

@@ -45,7 +45,7 @@ from ..nn.monotone import MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams,
-                      pairs_per_input)
+                      level_rate, pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -94,8 +94,12 @@ class KRF(LearnedFilter):
         """The shared rule, and held-out early stopping (a fifth of the pairs) where there are fewer
         pairs per input than at the reference size (r < 1). Lorenz-63, N = 100, seeds 0-4: mean
         aa-SW2 3.45 and no failure, against 4.06 with one seed diverged; quadratic n = 30, N = 10^3,
-        seeds 0-1: 0.317 against 0.307 (within noise; the EnKF is about 0.94)."""
-        rule = super().size_rule(base, dim_x, dim_y, n_particles)
+        seeds 0-1: 0.317 against 0.307 (within noise; the EnKF is about 0.94).
+
+        And OTF's online rate for the budget (:func:`~genfilter.filters.learned.level_rate`): at the
+        written rate level 16 was worse than level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002:
+        0.557 / 0.728 / 0.369 against 0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there."""
+        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
         if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
             rule["holdout"] = 0.2
         return rule

@@ -203,6 +203,18 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     return out
 
 
+def level_rate(filter_cls, base: Params) -> dict[str, Any]:
+    """The online rate for a budget level above the written online iterations: it falls in proportion
+    to the iterations, so a higher level spends them on a more precise step, not a longer one (the
+    step's length in parameter space stays that of the written level). Used by OTF and KRF, where
+    the written rate sent the highest level past the lower ones; nothing changes at or below the
+    written level."""
+    written = filter_cls.Params().online_iters
+    if base.online_iters > written:
+        return {"online_lr": base.online_lr * written / base.online_iters}
+    return {}
+
+
 class Standardizer:
     """Per-coordinate affine standardisation of x and y by ensemble statistics."""
 

@@ -27,7 +27,7 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams
+from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams, level_rate
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -82,11 +82,7 @@ class OTF(LearnedFilter):
         step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2 (level 0: 0.667 at N = 10³,
         1.04 at 10⁴): level 16 at the written 10⁻³ gave 0.82 and 0.83, at 3·10⁻⁴ 0.64 and 0.55,
         at 10⁻⁴ 0.60 and 0.56; the rule gives 2.5·10⁻⁴."""
-        rule = super().size_rule(base, dim_x, dim_y, n_particles)
-        written = cls.Params().online_iters
-        if base.online_iters > written:
-            rule["online_lr"] = base.online_lr * written / base.online_iters
-        return rule
+        return {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
