@@ -6,7 +6,7 @@ DIR=tuning/quadratic-N10000
 TRIALS1=${TRIALS1:-4}              # stage 1 trials (the first is the defaults)
 SEEDS=${SEEDS:-1000,1001}          # tuning seeds (common random numbers for every trial)
 PRESET_FLAGS=${PRESET_FLAGS:-}     # --force: rewrite the preset entries (a re-tune in a fresh study)
-LEVELS2=${LEVELS2:-1 4 16}         # stage-2 budget levels (LEVELS2= re-tunes stage 1 and the level-0 preset only)
+LEVELS2=${LEVELS2-1 4 16}          # stage-2 budget levels (LEVELS2= : stage 1 and the level-0 preset only)
 f=$1
 TOP=3
 case $f in   # the slowest filters on this machine: fewer trials (the first stage-2 trial is the defaults)
@@ -16,7 +16,12 @@ esac
 mkdir -p "$DIR/plots"
 S="sqlite:///$DIR/$f.db"
 # the CPU machine's caps on the most expensive dimensions (the declared spaces reach further)
-CAP=(--space width=int-log:32:128 --space batch_size=int-log:128:512)
+# (SBF's batch counts trajectories of K time rows each: its declared 16:128 stays, and its default 32 with it)
+CAP=(--space width=int-log:32:128)
+case $f in
+  sbf) ;;
+  *)   CAP+=(--space batch_size=int-log:128:512) ;;
+esac
 case $f in
   krf) CAP+=(--space spinup_iters=int-log:500:2000) ;;
   sbf) CAP+=(--space spinup_iters=int-log:100:400 --space steps=int:10:30) ;;
