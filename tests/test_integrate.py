@@ -206,3 +206,11 @@ def test_adaptive_heun_rejects_bad_settings_and_names_a_stall():
         odeint_adaptive(b, x0, tol=1e-2, t0=1.0, t1=0.0)
     with pytest.raises(RuntimeError, match="did not reach"):
         odeint_adaptive(b, x0, tol=1e-6, min_steps=2, max_steps=4)
+    # a run-time failure of the filter, not a programming error: a tuning trial that stalls is recorded as
+    # failed (tune.CAUGHT) instead of stopping the study, as a SIF-ODE level-16 trial once did
+    from genfilter.errors import GenfilterError, IntegrationError
+    from genfilter.experiment.tune import CAUGHT
+
+    with pytest.raises(IntegrationError) as info:
+        odeint_adaptive(b, x0, tol=1e-6, min_steps=2, max_steps=4)
+    assert isinstance(info.value, GenfilterError) and isinstance(info.value, CAUGHT)

@@ -6,7 +6,7 @@ can catch a failed run without catching programming errors.
 """
 from __future__ import annotations
 
-__all__ = ["GenfilterError", "NonFiniteError", "InversionError", "DivergenceError", "ModelOutputError"]
+__all__ = ["GenfilterError", "NonFiniteError", "InversionError", "IntegrationError", "DivergenceError", "ModelOutputError"]
 
 
 class GenfilterError(Exception):
@@ -19,6 +19,11 @@ class NonFiniteError(GenfilterError, FloatingPointError):
 
 class InversionError(GenfilterError, RuntimeError):
     """A triangular map could not be inverted to the required residual."""
+
+
+class IntegrationError(GenfilterError, RuntimeError):
+    """A step-size-controlled integration did not reach its end within its step budget (a field too
+    stiff or too steep for the tolerance): the transport failed, as a diverging one does."""
 
 
 class DivergenceError(GenfilterError, FloatingPointError):

@@ -14,6 +14,8 @@ from typing import Callable, ClassVar
 
 import torch
 
+from .errors import IntegrationError
+
 __all__ = ["ODE_SOLVERS", "SDE_SOLVERS", "odeint", "odeint_adaptive", "sdeint", "Euler", "Heun", "RK4", "EulerMaruyama",
            "StochasticHeun"]
 
@@ -109,7 +111,7 @@ def odeint_adaptive(f: Field, x0: torch.Tensor, *, tol: float, min_steps: int = 
             if t >= t1 - 1e-12 * span:
                 return x, accepted
         h = min(h_max, h * min(2.0, max(0.2, 0.9 * (tol / max(err, 1e-300)) ** 0.5)))
-    raise RuntimeError(f"odeint_adaptive: {max_steps} steps did not reach t1 = {t1} at tolerance {tol} "
+    raise IntegrationError(f"odeint_adaptive: {max_steps} steps did not reach t1 = {t1} at tolerance {tol} "
                        f"(stopped at t = {t:.4g})")
 
 

@@ -54,6 +54,7 @@ import torch
 from torch import nn
 
 from .. import nn as gnn
+from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
@@ -257,7 +258,10 @@ class InterpolantFilter(LearnedFilter):
                 return net(xi, y_obs, tau, need_eta=False)[0]
 
             if p.ode_tol > 0:
-                xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps)
+                try:
+                    xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps)
+                except IntegrationError as exc:   # name the filter and step, as the other run-time failures do
+                    raise IntegrationError(f"{self.where()}, analysis step {self.step}: {exc}") from None
                 self.transport_info = {"ode_steps": steps}
                 return xa
             return odeint(field, x, steps=p.steps, method=p.ode_solver)
