@@ -157,11 +157,7 @@ def _check(args) -> int:
                           model_params={"dim": args.dim}, n_particles=args.N, n_steps=args.steps,
                           device=args.device, progress=warn,
                           store_dir=Path(args.out) if args.out else None)
-    def pm(r, which):
-        sem = r.get(f"{which} sem")
-        return f"{r[f'{which} aa-SW2']:.4f}" + (f" ± {sem:.4f}" if sem is not None else "")
-
-    table([{"level": r["level"], "default aa-SW2": pm(r, "default"), "preset aa-SW2": pm(r, "preset"),
+    table([{"level": r["level"], "default aa-SW2": _mean_sem(r, "default"), "preset aa-SW2": _mean_sem(r, "preset"),
             "default e/f": r["default e/f"], "preset e/f": r["preset e/f"],
             "paper e/f (d/p)": f"{r['default paper e/f']:.2f} / {r['preset paper e/f']:.2f}",
             "online s/step (d/p)": f"{r['default online s']:.3g} / {r['preset online s']:.3g}",
@@ -182,6 +178,12 @@ def _check(args) -> int:
     return 0
 
 
+def _mean_sem(r: dict, which: str) -> str:
+    """A check row's mean aa-SW2 of ``which`` (default or preset), with its standard error over seeds."""
+    sem = r.get(f"{which} sem")
+    return f"{r[f'{which} aa-SW2']:.4f}" + (f" ± {sem:.4f}" if sem is not None else "")
+
+
 def _change(r: dict) -> str:
     """The paired relative change of a check row, e.g. ``-7.1 % ± 3.0``; empty for rows written before it."""
     if "change" not in r:
@@ -197,12 +199,8 @@ def check_markdown(rows: list[dict]) -> str:
             "| paper protocol default | paper protocol preset | online s/step default | online s/step preset |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
 
-    def pm(r, w):
-        sem = r.get(f"{w} sem")
-        return f"{r[f'{w} aa-SW2']:.4f}" + (f" ± {sem:.4f}" if sem is not None else "")
-
     for r in sorted(rows, key=lambda r: (r["filter"], r["level"])):
-        lines.append(f"| {r['filter']} | {r['level']} | {r['seeds']} | {pm(r, 'default')} | {pm(r, 'preset')} | "
+        lines.append(f"| {r['filter']} | {r['level']} | {r['seeds']} | {_mean_sem(r, 'default')} | {_mean_sem(r, 'preset')} | "
                      f"{_change(r)} | {r.get('verdict', '')} | "
                      f"{r['default e/f']:.2f} | {r['preset e/f']:.2f} | {r['default paper aa-SW2']:.4f} | "
                      f"{r['preset paper aa-SW2']:.4f} | {r['default online s']:.3g} | {r['preset online s']:.3g} |")
