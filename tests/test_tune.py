@@ -250,3 +250,37 @@ def test_paired_change_judges_the_preset_by_seed_differences():
     assert mixed["verdict"] == "no worse" and abs(mixed["change"]) < 1e-9
     assert paired_change(default, [x - 0.05 for x in default])["verdict"] == "no worse"
     assert paired_change([0.5], [0.6])["change sem"] is None
+
+
+def test_gate_replaces_a_preset_judged_worse_by_the_defaults_and_keeps_what_it_rejected(tmp_path, storage):
+    """`tune check --gate`: an entry the check judged worse becomes the defaults (so `make` with the
+    preset builds exactly the default filter), the defaults' check figures become its `expected`, and
+    the rejected entry stays in its source, where `tune preset` still recognises the study's incumbent
+    (a rerun of the tuning must not restore the rejected settings). A 'no worse' entry is untouched.
+    Catches a gate that fires on the wrong verdict, drops the evidence, or is undone by a resume."""
+    from argparse import Namespace
+
+    from genfilter._cli_tune import _preset_current
+    from genfilter.presets import read_preset
+
+    s1 = setup_of(tmp_path)
+    T.optimize(s1, 2, storage=storage, sampler="random")
+    path = T.write_preset(s1, storage, name="tiny-L0", out_dir=tmp_path, expected={"score": 0.1})
+    args = Namespace(name="tiny-L0", out=str(tmp_path), storage=storage)
+    assert _preset_current(s1, args)
+    tuned = read_preset(str(path))["filters"]["fmf"]
+    row = {"filter": "fmf", "preset": str(path), "level": 0, "check seeds": [7, 8],
+           "default aa-SW2": 0.5, "default e/f": 5.0, "default paper aa-SW2": 0.51, "default paper e/f": 3.0,
+           "default online s": 0.2, "default per seed": [0.45, 0.55], "preset per seed": [0.5, 0.6]}
+    row.update(T.paired_change(row["default per seed"], row["preset per seed"]))
+    assert row["verdict"] == "worse"
+    assert not T.gate_preset({**row, "verdict": "no worse"}) and read_preset(str(path))["filters"]["fmf"] == tuned
+    assert T.gate_preset(row)
+    gated = read_preset(str(path))["filters"]["fmf"]
+    assert gated["params"] == {} and gated["expected"]["score"] == 0.5 and gated["expected"]["seeds"] == [7, 8]
+    assert gated["source"]["gate"]["rejected"] == tuned and gated["source"]["budget"] == 0
+    assert filters.make("fmf", preset=str(path)).params == filters.make("fmf").params
+    assert filters.make("fmf", preset=str(path)).params != filters.make("fmf", preset=None, **{
+        k: v for k, v in tuned["params"].items() if k in TINY}).params
+    assert not T.gate_preset(row)          # already gated: nothing to do
+    assert _preset_current(s1, args)       # the rejected incumbent is still the study's: no rewrite

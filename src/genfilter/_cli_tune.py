@@ -123,6 +123,8 @@ def _preset_current(setup, args) -> bool:
     entry = json.loads(path.read_text()).get("filters", {}).get(setup.filter)
     if not entry:
         return False
+    # an entry gated to the defaults (tune check --gate) is current while the study's incumbent is the one it rejected
+    entry = entry.get("source", {}).get("gate", {}).get("rejected", entry)
     study = T.open_study(setup, args.storage, create=False)
     finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
     src, best = entry.get("source", {}), T.incumbent(study)
@@ -148,7 +150,7 @@ def _check(args) -> int:
     """Default against preset at one level on fresh seeds (spin-ups shared across levels)."""
     from ._console import plain_table as table, warn
     from ._torch import set_threads
-    from .experiment.tune import compare_preset
+    from .experiment.tune import compare_preset, gate_preset as compare_gate
 
     set_threads(args.threads or 1)
     if not args.preset:
@@ -175,6 +177,11 @@ def _check(args) -> int:
             path.write_text(json.dumps(keep + rows, indent=1, default=str))
             md.write_text(check_markdown(keep + rows))
         warn(f"wrote {path} and {md}")
+    if args.gate:
+        for r in rows:
+            if compare_gate(r):
+                warn(f"tune check --gate: {args.filter}'s entry of {r['preset']} is worse than the defaults "
+                     f"({_change(r)}): replaced by the defaults, the rejected entry kept in its source")
     return 0
 
 
@@ -215,13 +222,17 @@ def cmd_presets(args) -> int:
     for name, filters in list_presets().items():
         for fname, entry in filters.items():
             exp, src = entry.get("expected", {}), entry.get("source", {})
+            gate = src.get("gate")
+            settings = (f"defaults (tuned {_change(gate)}, gated)" if gate
+                        else f"trial {src['trial']}" if "trial" in src else "")
             rows.append({"preset": name, "filter": fname, "aa-SW2": exp.get("score"), "error/floor": exp.get("ratio"),
                          "paper e/f": exp.get("paper_ratio"), "online s/step": exp.get("online_seconds"),
-                         "trials": src.get("trials"), "date": src.get("date")})
+                         "settings": settings, "trials": (gate["rejected"]["source"] if gate else src).get("trials"),
+                         "seeds": ",".join(map(str, exp.get("seeds") or [])), "date": src.get("date")})
     if not rows:
         print("no presets shipped yet (genfilter tune ... then genfilter tune preset)")
         return 0
-    table(rows, "shipped presets (expected scores on their tuning seeds)")
+    table(rows, "shipped presets (expected scores on the seeds shown: tuning seeds, or check seeds where gated)")
     return 0
 
 
@@ -258,6 +269,8 @@ def add_parsers(sub, at_least) -> None:
                         "full cycle with the spin-up frozen")
     p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
     p.add_argument("--json", default=None, help="check: add the rows to this JSON file")
+    p.add_argument("--gate", action="store_true",
+                   help="check: replace an entry judged worse than the defaults by the defaults (kept in its source)")
     p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file; check: "
                                                "store the runs here (a rerun skips them)")
     p.set_defaults(func=cmd_tune)

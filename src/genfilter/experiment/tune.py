@@ -589,7 +589,8 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
                 out[which].append(rec["summary"])
                 if progress:
                     progress(f"{name} {preset} seed {seed} {which}: aa-SW2 {rec['summary']['error']:.4f}")
-        row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds)}
+        row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds),
+                               "check seeds": [int(s) for s in seeds]}
         for which, summaries in out.items():
             for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
                                ("paper_ratio", "paper e/f"), ("online_seconds", "online s")):
@@ -601,3 +602,34 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
         row.update(paired_change(row["default per seed"], row["preset per seed"]))
         rows.append(row)
     return rows
+
+
+def gate_preset(row: dict, preset: str | None = None) -> bool:
+    """Held-out gate: where a check ``row`` judged the preset ``worse`` than the defaults, replace the
+    filter's entry of ``preset`` (default: the row's) by the defaults (empty ``params``), with the
+    defaults' check figures as ``expected`` and the rejected entry and its verdict kept under
+    ``source["gate"]``. A user of the preset then never gets settings measured worse than none.
+    Returns True if the entry was replaced. The check seeds have chosen between the two, so the
+    gated entry's figures are no longer a fresh-seed test."""
+    from ..presets import preset_path, read_preset, write_preset_entry
+
+    if row.get("verdict") != "worse":
+        return False
+    preset = preset or row["preset"]
+    name = row["filter"]
+    entry = read_preset(preset).get("filters", {}).get(name)
+    if entry is None:
+        raise ValueError(f"preset {preset!r} has no entry for filter {name!r}")
+    if "gate" in entry.get("source", {}):
+        return False
+    expected = {"score": row["default aa-SW2"], "ratio": row["default e/f"], "paper_error": row["default paper aa-SW2"],
+                "paper_ratio": row["default paper e/f"], "online_seconds": row["default online s"],
+                "seeds": row.get("check seeds")}
+    src = entry.get("source", {})
+    source = {k: src[k] for k in ("budget", "model", "model_params", "n_particles", "steps") if k in src}
+    source.update(date=datetime.date.today().isoformat(),
+                  gate={"verdict": row["verdict"], "change": row["change"], "change sem": row.get("change sem"),
+                        "check seeds": row.get("check seeds"), "default per seed": row["default per seed"],
+                        "preset per seed": row["preset per seed"], "rejected": entry})
+    write_preset_entry(preset_path(preset), name, {}, expected, source)
+    return True
