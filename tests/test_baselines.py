@@ -67,3 +67,23 @@ def test_unknown_scheme_and_degenerate_weights():
     flt = gf.filters.make("sir")
     with pytest.raises(ValueError, match="zero likelihood"):
         flt.assimilate(np.zeros((5, 1)), np.zeros((5, 1)), np.zeros(1), lambda y, x: np.full(5, -np.inf))
+
+
+def test_enkf_gives_the_kalman_answer_beyond_the_forecast_range():
+    """An observation far in the forecast's tail puts the exact posterior (here the Kalman one: prior
+    N(0, 1), y = x + N(0, 1), y_obs = 60, posterior N(30, ½)) some 25 forecast std beyond the forecast's
+    range. The EnKF must return that answer, not a DivergenceError: its update is not a transport onto
+    the forecast's support, so it has no per-particle range check (on the quadratic model at N = 10⁴
+    that check stopped EnKF runs whose tail particles the linear update moved further out). A learned
+    filter's map landing there is still stopped. Catches the range check applied to the EnKF, or
+    dropped for every filter."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((4000, 1))
+    y = x + rng.standard_normal((4000, 1))
+    xa = gf.filters.make("enkf", seed=0).assimilate(x, y, np.array([60.0]))
+    assert xa.mean() == pytest.approx(30.0, abs=1.0) and xa.var() == pytest.approx(0.5, rel=0.1)
+    assert xa.min() > x.max() + 20 * x.std()
+    with pytest.raises(gf.filters.DivergenceError, match="beyond the forecast range"):
+        gf.filters.base.divergence_check(x, xa, 10.0, "a learned filter")
+    assert gf.filters.get_class("enkf").range_checked is False
+    assert all(gf.filters.get_class(n).range_checked for n in ("otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf"))

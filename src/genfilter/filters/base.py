@@ -72,6 +72,8 @@ class Filter(abc.ABC):
     Params: ClassVar[type[FilterParams]]
     requires_likelihood: ClassVar[bool] = False
     has_budget: ClassVar[bool] = False   # True where an online budget level (0, 1, 4, 16) applies
+    # the per-particle range check of divergence_check (off where the method's own update may leave the range)
+    range_checked: ClassVar[bool] = True
 
     def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
                  **overrides: Any) -> None:
@@ -116,8 +118,9 @@ class Filter(abc.ABC):
         if not np.all(np.isfinite(out)):
             raise NonFiniteError(f"{self.where()}, analysis step {self.step}: the analysis ensemble "
                                  "contains NaN or inf")
-        divergence_check(x, out, getattr(self.params, "divergence", DEFAULT_DIVERGENCE),
-                         f"{self.where()}, analysis step {self.step}")
+        if self.range_checked:
+            divergence_check(x, out, getattr(self.params, "divergence", DEFAULT_DIVERGENCE),
+                             f"{self.where()}, analysis step {self.step}")
         return out
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:

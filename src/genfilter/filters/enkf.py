@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..params import param
-from .base import Filter, FilterParams
+from .base import DEFAULT_DIVERGENCE, Filter, FilterParams
 
 __all__ = ["EnKF", "EnKFParams", "ensemble_gain"]
 
@@ -41,13 +41,25 @@ def ensemble_gain(x: np.ndarray, y: np.ndarray, ridge: float = 1e-9) -> np.ndarr
 @dataclass(frozen=True, kw_only=True)
 class EnKFParams(FilterParams):
     owner = "enkf"
+    divergence: float = param(DEFAULT_DIVERGENCE, lo=0.0, hi=1e9,
+                              doc="in a scored run, DivergenceError when the aa-SW2 exceeds this many reference "
+                                  "posterior std (0 = off); no per-particle range check: the linear update leaves "
+                                  "the forecast's range by design")
     ridge: float = param(1e-9, lo=0.0, hi=1.0, doc="ridge added to C_yy, relative to its mean diagonal")
     inflation: float = param(1.0, lo=1.0, hi=10.0, doc="multiplicative inflation of forecast anomalies")
 
 
 class EnKF(Filter):
+    """The stochastic EnKF. Its analysis ``x_i + K (y_obs - y_i)`` is not a transport onto the
+    forecast's support: for an observation far in the forecast's tail (the Kalman answer itself lies
+    there) or a nonlinear ``h`` (``y = x²``: a particle out in the tail has a large ``y_i`` and is moved
+    further out), particles land beyond the forecast's range. That is the method's error, to be scored,
+    not a divergence of the software, so the per-particle range check is off (``range_checked``); a
+    blow-up still stops a scored run through the aa-SW2 bound (``divergence``)."""
+
     name = "enkf"
     Params = EnKFParams
+    range_checked = False
 
     def _analysis(self, x, y, y_obs, log_likelihood):
         p = self.params
