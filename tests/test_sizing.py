@@ -36,6 +36,9 @@ def test_fewer_pairs_per_input_never_longer_or_wider(name):
     written = gf.filters.make(name).nominal.width
     assert by_dim[-1].width == written                    # never narrower than written (n = 30 test)
     assert gf.filters.make(name).configure(1, 1, 10**6).width == 2 * written        # at most 2x
+    # at N = 10^4 a larger problem keeps the capacity that N pays for: the pairs per input alone gave
+    # n = 30 a width of 92 where 128 took a fifth off FMF's and SIF-ODE's error (quadratic, seed 0)
+    assert {gf.filters.make(name).configure(n, n // 2, 10_000).width for n in (10, 30, 60)} == {2 * written}
 
 
 def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():

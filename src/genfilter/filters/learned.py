@@ -179,8 +179,11 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       ``√(N / 10^3)`` there. At N = 100 on Lorenz-63 the written rate sent particles 11-14
       forecast std beyond the forecast's range within 25 steps (3 of 3 seeds), the reduced one at
       most 6.5.
-    * **Widths** grow as ``r^0.3`` above r = 1, up to 2x the default: more capacity where there
-      are pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28 against 0.42 at 64).
+    * **Widths** grow as ``s^0.3`` with ``s = max(r, N / 10^3)`` above s = 1, up to 2x the default:
+      more capacity where there are pairs to fit it (quadratic n = 10, N = 10^4: FMF width 128 0.28
+      against 0.42 at 64). They follow N itself, not only the pairs per input, so a larger problem at
+      the same N is not given a narrower network (quadratic n = 30, N = 10^4, seed 0: width 128
+      against r's 92, FMF 0.642 against 0.783, SIF-ODE 0.605 against 0.782, EnKF 0.868).
       They never shrink below the default: at n = 30, N = 10^3 (r = 1/3) FMF at width 46 had twice
       the aa-SW2 of width 64 (1.96 against 1.07, EnKF 0.94), and 256 was worse as well.
 
@@ -198,8 +201,9 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     else:
         out["online_lr"] = base.online_lr
     lo, hi = WIDTH_CLIP
+    grow = min(hi, max(lo, max(r, n_particles / REFERENCE_N) ** WIDTH_EXPONENT))
     for name in (w for w in widths if hasattr(base, w)):   # a user's filter may have no width
-        out[name] = max(4, int(round(getattr(base, name) * min(hi, max(lo, r ** WIDTH_EXPONENT)))))
+        out[name] = max(4, int(round(getattr(base, name) * grow)))
     return out
 
 
