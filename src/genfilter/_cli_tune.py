@@ -150,7 +150,7 @@ def _check(args) -> int:
     """Default against preset at one level on fresh seeds (spin-ups shared across levels)."""
     from ._console import plain_table as table, warn
     from ._torch import set_threads
-    from .experiment.tune import compare_preset, gate_preset as compare_gate
+    from .experiment.tune import compare_preset, gate_preset
 
     set_threads(args.threads or 1)
     if not args.preset:
@@ -179,7 +179,7 @@ def _check(args) -> int:
         warn(f"wrote {path} and {md}")
     if args.gate:
         for r in rows:
-            if compare_gate(r):
+            if gate_preset(r):
                 warn(f"tune check --gate: {args.filter}'s entry of {r['preset']} is worse than the defaults "
                      f"({_change(r)}): replaced by the defaults, the rejected entry kept in its source")
     return 0

@@ -545,6 +545,11 @@ def paired_change(default: list[float], preset: list[float]) -> dict[str, Any]:
     return {"change": change, "change sem": sem, "verdict": "worse" if worse else "no worse"}
 
 
+# a run summary's figure, its column in a check row, and its key in a preset's ``expected``
+CHECK_FIGURES = (("error", "aa-SW2", "score"), ("ratio", "e/f", "ratio"), ("paper_error", "paper aa-SW2", "paper_error"),
+                 ("paper_ratio", "paper e/f", "paper_ratio"), ("online_seconds", "online s", "online_seconds"))
+
+
 def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadratic", model_params: dict | None = None,
                    n_particles: int = 10_000, n_steps: int = 20, device: str = "cpu", store_dir: Path | None = None,
                    progress: Callable[[str], None] | None = None) -> list[dict]:
@@ -592,8 +597,7 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
         row: dict[str, Any] = {"filter": name, "preset": preset, "level": level, "seeds": len(seeds),
                                "check seeds": [int(s) for s in seeds]}
         for which, summaries in out.items():
-            for key, short in (("error", "aa-SW2"), ("ratio", "e/f"), ("paper_error", "paper aa-SW2"),
-                               ("paper_ratio", "paper e/f"), ("online_seconds", "online s")):
+            for key, short, _ in CHECK_FIGURES:
                 vals = np.array([s[key] for s in summaries], dtype=float)
                 row[f"{which} {short}"] = float(np.mean(vals))
                 if key == "error" and len(vals) > 1:
@@ -604,9 +608,9 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
     return rows
 
 
-def gate_preset(row: dict, preset: str | None = None) -> bool:
-    """Held-out gate: where a check ``row`` judged the preset ``worse`` than the defaults, replace the
-    filter's entry of ``preset`` (default: the row's) by the defaults (empty ``params``), with the
+def gate_preset(row: dict) -> bool:
+    """Held-out gate: where a check ``row`` judged its preset ``worse`` than the defaults, replace the
+    filter's entry of that preset by the defaults (empty ``params``), with the
     defaults' check figures as ``expected`` and the rejected entry and its verdict kept under
     ``source["gate"]``. A user of the preset then never gets settings measured worse than none.
     Returns True if the entry was replaced. The check seeds have chosen between the two, so the
@@ -615,16 +619,13 @@ def gate_preset(row: dict, preset: str | None = None) -> bool:
 
     if row.get("verdict") != "worse":
         return False
-    preset = preset or row["preset"]
-    name = row["filter"]
+    preset, name = row["preset"], row["filter"]
     entry = read_preset(preset).get("filters", {}).get(name)
     if entry is None:
         raise ValueError(f"preset {preset!r} has no entry for filter {name!r}")
     if "gate" in entry.get("source", {}):
         return False
-    expected = {"score": row["default aa-SW2"], "ratio": row["default e/f"], "paper_error": row["default paper aa-SW2"],
-                "paper_ratio": row["default paper e/f"], "online_seconds": row["default online s"],
-                "seeds": row.get("check seeds")}
+    expected = {key: row[f"default {short}"] for _, short, key in CHECK_FIGURES} | {"seeds": row.get("check seeds")}
     src = entry.get("source", {})
     source = {k: src[k] for k in ("budget", "model", "model_params", "n_particles", "steps") if k in src}
     source.update(date=datetime.date.today().isoformat(),
