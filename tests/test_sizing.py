@@ -56,6 +56,22 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
 
 
+def test_interpolant_spinups_grow_above_n_1000_and_the_others_keep_theirs():
+    """At N = 10^4 the written 2000 iterations make a tenth of the passes of N = 10^3, and FMF's first
+    analysis at n = 40 was no better than the EnKF's (0.368 against 0.374; 0.215 at 6000 iterations).
+    The interpolants' spin-up grows as sqrt(N / 10^3), at most 4x; OTF (1500 outer iterations at n = 40
+    were worse than 500) and KRF keep the written count. Catches the growth lost, applied at or below
+    N = 10^3 (every shipped N = 10^3 figure would move), uncapped, or given to OTF, KRF or SBF."""
+    for name in ("fmf", "sif-ode", "sif-sde"):
+        assert gf.filters.make(name).configure(40, 20, 10_000).spinup_iters == 6325          # 2000 x sqrt(10)
+        assert gf.filters.make(name).configure(10, 5, 10**6).spinup_iters == 8000            # capped at 4x
+        assert gf.filters.make(name).configure(10, 5, 1000).spinup_iters == 2000
+        assert gf.filters.make(name, spinup_iters=900).configure(40, 20, 10_000).spinup_iters == 900
+    assert gf.filters.make("otf").configure(40, 20, 10_000).spinup_iters == 500
+    assert gf.filters.make("krf").configure(40, 20, 10_000).spinup_iters == 2000
+    assert gf.filters.make("sbf").configure(40, 20, 10_000).spinup_iters == 300
+
+
 def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf_and_krf():
     """SBF keeps its batch of trajectories, so its online rate falls as sqrt(N / 10^3) below 10^3; an
     OTF or KRF budget level above the written online iterations lowers the rate in proportion. A rate

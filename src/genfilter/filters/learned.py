@@ -151,6 +151,8 @@ REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / 15
 PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
 WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1, 2] x the default
 WIDTH_CLIP = (1.0, 2.0)
+LENGTH_EXPONENT = 0.5     # above N = 10^3, spin-up iterations up to the written count x (N / 10^3)^0.5 ...
+LENGTH_CAP = 4.0          # ... at most 4x the written count
 
 
 def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
@@ -159,7 +161,7 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
 
 
 def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
-                   widths: tuple[str, ...] = ("width",)) -> dict[str, Any]:
+                   widths: tuple[str, ...] = ("width",), longer: bool = False) -> dict[str, Any]:
     """The shared size rule: training length and network widths from the array sizes n, m, N.
 
     * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
@@ -192,7 +194,8 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     r = pairs_per_input(dim_x, dim_y, n_particles)
     batch = min(base.batch_size, n_particles)
     passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
-    iters = min(base.spinup_iters, max(1, math.ceil(passes * n_particles / batch)))
+    grown = min(LENGTH_CAP, max(1.0, n_particles / REFERENCE_N) ** LENGTH_EXPONENT) if longer else 1.0
+    iters = min(int(round(base.spinup_iters * grown)), max(1, math.ceil(passes * n_particles / batch)))
     out: dict[str, Any] = {"spinup_iters": iters}
     if n_particles < REFERENCE_N:
         online = base.online_batch_size or base.batch_size
@@ -269,7 +272,7 @@ class LearnedFilter(Filter):
     def size_rule(cls, base: Params, dim_x: int, dim_y: int, n_particles: int) -> dict[str, Any]:
         """Settings for a problem of state dimension ``dim_x``, observation dimension ``dim_y`` and
         ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
-        rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths)
+        rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths, longer=cls.sized_longer)
         keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
             | ({"online_batch_size"} if cls.sized_online else set()) \
             | ({"online_lr"} if cls.sized_online_lr else set())
@@ -279,6 +282,7 @@ class LearnedFilter(Filter):
     # since what its iterations and widths mean is its own).
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
+    sized_longer: ClassVar[bool] = False           # whether that length also grows above N = 10^3
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
     sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr
 
