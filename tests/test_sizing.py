@@ -56,17 +56,23 @@ def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
 
 
-def test_interpolant_spinups_grow_above_n_1000_and_the_others_keep_theirs():
-    """At N = 10^4 the written 2000 iterations make a tenth of the passes of N = 10^3, and FMF's first
-    analysis at n = 40 was no better than the EnKF's (0.368 against 0.374; 0.215 at 6000 iterations).
-    The interpolants' spin-up grows as sqrt(N / 10^3), at most 4x; OTF (1500 outer iterations at n = 40
-    were worse than 500) and KRF keep the written count. Catches the growth lost, applied at or below
-    N = 10^3 (every shipped N = 10^3 figure would move), uncapped, or given to OTF, KRF or SBF."""
+def test_interpolant_spinups_grow_with_the_inputs_where_the_pairs_allow():
+    """At N = 10^4, n = 40 the written 2000 iterations left FMF's first analysis at the EnKF's (0.368
+    against 0.374; 0.215 at 6000), while at n = 2 a spin-up grown with N alone was worse (first analysis
+    0.115 -> 0.286). The interpolants' count is the written one x min(N / 10^3, (n + m) / 15) within
+    [1, 4]; OTF (1500 outer iterations at n = 40 were worse than 500), KRF and SBF keep theirs. Catches
+    the growth lost, grown with N alone (n = 2 and 10 would move), grown without pairs to support it
+    (N = 10^3, n = 30: longer was worse), uncapped, or given to another filter."""
     for name in ("fmf", "sif-ode", "sif-sde"):
-        assert gf.filters.make(name).configure(40, 20, 10_000).spinup_iters == 6325          # 2000 x sqrt(10)
-        assert gf.filters.make(name).configure(10, 5, 10**6).spinup_iters == 8000            # capped at 4x
-        assert gf.filters.make(name).configure(10, 5, 1000).spinup_iters == 2000
-        assert gf.filters.make(name, spinup_iters=900).configure(40, 20, 10_000).spinup_iters == 900
+        flt = lambda **kw: gf.filters.make(name, **kw)
+        assert flt().configure(40, 20, 10_000).spinup_iters == 8000          # 60 inputs: 4x
+        assert flt().configure(20, 10, 10_000).spinup_iters == 4000          # 30 inputs: 2x
+        assert flt().configure(20, 10, 1500).spinup_iters == 2792            # 1.5x = 3000, within the passes (r = 0.75)
+        assert flt().configure(2, 1, 10_000).spinup_iters == 2000            # small problem: as written
+        assert flt().configure(10, 5, 10**6).spinup_iters == 2000
+        assert flt().configure(100, 50, 10**6).spinup_iters == 8000          # capped at 4x
+        assert flt().configure(30, 15, 1000).spinup_iters == 1520            # N = 10^3: the passes rule only
+        assert flt(spinup_iters=900).configure(40, 20, 10_000).spinup_iters == 900
     assert gf.filters.make("otf").configure(40, 20, 10_000).spinup_iters == 500
     assert gf.filters.make("krf").configure(40, 20, 10_000).spinup_iters == 2000
     assert gf.filters.make("sbf").configure(40, 20, 10_000).spinup_iters == 300

@@ -179,7 +179,7 @@ class InterpolantFilter(LearnedFilter):
     Params = InterpolantParams
     online_iters_per_level = 16
     sized_widths, sized_length, sized_online = ("width",), True, True
-    sized_longer = True   # undertrained at N = 10^4 otherwise (quadratic n = 40: FMF 0.706 -> 0.396)
+    sized_longer = True   # a larger problem is undertrained otherwise (quadratic n = 40, N = 10^4: FMF 0.706 -> 0.396)
     VALIDATION_DRAWS = 512   # rows of the held-out loss (its pairs repeated with fixed draws)
     search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
                                "time_scale": log_range(2.0, 100.0)},

@@ -151,8 +151,8 @@ REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / 15
 PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
 WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1, 2] x the default
 WIDTH_CLIP = (1.0, 2.0)
-LENGTH_EXPONENT = 0.5     # above N = 10^3, spin-up iterations up to the written count x (N / 10^3)^0.5 ...
-LENGTH_CAP = 4.0          # ... at most 4x the written count
+REFERENCE_INPUTS = 15     # n + m of the reference size
+LENGTH_CAP = 4.0          # longer spin-ups: at most 4x the written count
 
 
 def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
@@ -194,7 +194,9 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     r = pairs_per_input(dim_x, dim_y, n_particles)
     batch = min(base.batch_size, n_particles)
     passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
-    grown = min(LENGTH_CAP, max(1.0, n_particles / REFERENCE_N) ** LENGTH_EXPONENT) if longer else 1.0
+    grown = 1.0
+    if longer:
+        grown = min(LENGTH_CAP, max(1.0, min(n_particles / REFERENCE_N, (dim_x + dim_y) / REFERENCE_INPUTS)))
     iters = min(int(round(base.spinup_iters * grown)), max(1, math.ceil(passes * n_particles / batch)))
     out: dict[str, Any] = {"spinup_iters": iters}
     if n_particles < REFERENCE_N:
