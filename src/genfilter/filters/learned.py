@@ -147,11 +147,11 @@ ONLINE_SPACE: dict[str, Dim] = {
 # N = 10^3 (REFERENCE_N pairs, REFERENCE_N / 15 per network input); there the rule is the identity.
 # Elsewhere it reads only the array sizes: r = (N / (n + m)) / (10^3 / 15), pairs per input, relative.
 REFERENCE_N = 1000
-REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / 15
+REFERENCE_INPUTS = 15     # n + m at the reference size
+REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / REFERENCE_INPUTS
 PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
 WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1, 2] x the default
 WIDTH_CLIP = (1.0, 2.0)
-REFERENCE_INPUTS = 15     # n + m of the reference size
 LENGTH_CAP = 4.0          # longer spin-ups: at most 4x the written count
 
 
@@ -166,10 +166,17 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
 
     * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
       batch / 10^3`` passes at the reference size. At N pairs the spin-up makes at most
-      ``P0 · min(1, r)^0.25`` passes, and never more iterations than written: with a batch capped
-      at N, the written count at N = 100 would be 4× the passes of N = 10^3 on a tenth of the
-      pairs, and the map overfits them (Lorenz-63, N = 100, 5 seeds, mean aa-SW2: FMF 6.24 at
-      2000 iterations, 3.71 at 400; KRF 5.83 and 4.18; the EnKF 5.56).
+      ``P0 · min(1, r)^0.25`` passes, and never more iterations than written (but see the next
+      point): with a batch capped at N, the written count at N = 100 would be 4× the passes of
+      N = 10^3 on a tenth of the pairs, and the map overfits them (Lorenz-63, N = 100, 5 seeds,
+      mean aa-SW2: FMF 6.24 at 2000 iterations, 3.71 at 400; KRF 5.83 and 4.18; the EnKF 5.56).
+    * **Longer spin-ups for larger problems** (``longer``; FMF and SIF). The written count suffices
+      for n + m = 15 inputs. A problem with more inputs gets ``min(N / 10^3, (n + m) / 15)`` times
+      it, within [1, 4]x, so the count grows with the inputs as far as the pairs beyond 10^3 support
+      it, and still within the passes above. Quadratic, N = 10^4, seed 0, mean aa-SW2 over 20 steps:
+      at n = 40 the written 2000 left FMF's first analysis at the EnKF's (0.368 against 0.374), and
+      FMF at 0.706 (6000: 0.396; EnKF 0.724). Growth with N alone was worse at n = 2 (FMF 0.378 ->
+      0.456 at 6325 iterations).
     * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
       online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
@@ -284,7 +291,7 @@ class LearnedFilter(Filter):
     # since what its iterations and widths mean is its own).
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
-    sized_longer: ClassVar[bool] = False           # whether that length also grows above N = 10^3
+    sized_longer: ClassVar[bool] = False           # whether that length grows with n + m (above N = 10^3)
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
     sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr
 
