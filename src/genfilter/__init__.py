@@ -6,7 +6,11 @@
     res = gf.run(model, flt, n_particles=1000, n_steps=20, seed=0)
     res.error, res.floor, res.seconds
 """
-from ._version import __version__
+from ._torch import passive_openmp
+
+passive_openmp()  # before anything imports torch: a core lost to another process must not stall training
+
+from ._version import __version__  # noqa: E402
 from . import experiment, filters, metrics, models, problems, reference
 from .experiment.run import AssimilationResult, RunResult, assimilate, run
 

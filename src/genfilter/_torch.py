@@ -3,7 +3,26 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["resolve_device", "set_threads", "synchronize"]
+__all__ = ["resolve_device", "set_threads", "synchronize", "passive_openmp"]
+
+# OpenMP's default wait policy spins on a barrier until every thread of a parallel region arrives. When
+# another process holds a core, the thread that lost it holds up every small operator of a training step
+# for a scheduler slice: OTF's spin-up at `compare`'s size took over 590 s at 2 threads on 2 cores beside
+# one busy process, against 9.6 s at 1 thread (12.3 s at 2 threads with the passive policy). Run alone, the
+# passive policy measured the same as the spinning one (quadratic n = 40, N = 10^4: FMF 6.6 s against
+# 7.9 s, KRF 22.0 against 24.1, SBF 11.9 against 11.3).
+WAIT_POLICY = "PASSIVE"
+
+
+def passive_openmp() -> bool:
+    """Make OpenMP threads sleep, not spin, while they wait (``OMP_WAIT_POLICY``), unless the user set a
+    policy. OpenMP reads it when PyTorch loads, so this acts only before ``import torch``; returns
+    whether the policy in force is passive (False where torch was imported first with another one)."""
+    import sys
+
+    if "torch" not in sys.modules:
+        os.environ.setdefault("OMP_WAIT_POLICY", WAIT_POLICY)
+    return os.environ.get("OMP_WAIT_POLICY", "").upper() == WAIT_POLICY
 
 
 def resolve_device(device: str | None) -> str:
