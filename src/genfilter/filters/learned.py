@@ -44,7 +44,7 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input",
+           "sized_settings", "pairs_per_input", "input_growth",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
@@ -160,8 +160,15 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
     return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
 
 
+def input_growth(dim_x: int, dim_y: int, n_particles: int) -> float:
+    """How much more a problem with more inputs than the reference's is given, as far as the pairs
+    beyond 10^3 support it: ``min(N / 10^3, (n + m) / 15)`` within [1, 4]."""
+    return min(LENGTH_CAP, max(1.0, min(n_particles / REFERENCE_N, (dim_x + dim_y) / REFERENCE_INPUTS)))
+
+
 def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
-                   widths: tuple[str, ...] = ("width",), longer: bool = False) -> dict[str, Any]:
+                   widths: tuple[str, ...] = ("width",), longer: bool = False,
+                   larger_batch: bool = False) -> dict[str, Any]:
     """The shared size rule: training length and network widths from the array sizes n, m, N.
 
     * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
@@ -177,6 +184,13 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       at n = 40 the written 2000 left FMF's first analysis at the EnKF's (0.368 against 0.374), and
       FMF at 0.706 (6000: 0.396; EnKF 0.724). Growth with N alone was worse at n = 2 (FMF 0.378 ->
       0.456 at 6325 iterations).
+    * **Larger mini-batches for larger problems** (``larger_batch``; OTF and SBF), by the same factor:
+      their objectives (a max-min, the IPF half-steps) are noisy in the mini-batch, more so with more
+      inputs. Quadratic, N = 10^4, seed 0, first analysis: OTF at n = 20 0.269 with 256 pairs, 0.133
+      with 1024 (FMF 0.121); SBF at n = 20 0.215 with 32 trajectories, 0.138 with 128. Over 20 steps:
+      OTF n = 20 0.657 -> 0.332, n = 40 0.633 / 0.686 -> 0.490 / 0.570 (seeds 0 / 1); SBF n = 20
+      0.532 -> 0.384. At n = 10 (where the factor is 1) 1024 pairs were worse over the cycle (3 seeds:
+      0.355 against 0.317). The online batch follows it unless set (both filters keep their own).
     * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
       online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
@@ -199,13 +213,15 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     Never reads the model's structure, only ``n = dim_x``, ``m = dim_y``, ``N = n_particles``.
     """
     r = pairs_per_input(dim_x, dim_y, n_particles)
+    growth = input_growth(dim_x, dim_y, n_particles)
+    out: dict[str, Any] = {}
     batch = min(base.batch_size, n_particles)
+    if larger_batch:
+        batch = min(n_particles, int(round(base.batch_size * growth)))
+        out["batch_size"] = batch
     passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
-    grown = 1.0
-    if longer:
-        grown = min(LENGTH_CAP, max(1.0, min(n_particles / REFERENCE_N, (dim_x + dim_y) / REFERENCE_INPUTS)))
-    iters = min(int(round(base.spinup_iters * grown)), max(1, math.ceil(passes * n_particles / batch)))
-    out: dict[str, Any] = {"spinup_iters": iters}
+    grown = growth if longer else 1.0
+    out["spinup_iters"] = min(int(round(base.spinup_iters * grown)), max(1, math.ceil(passes * n_particles / batch)))
     if n_particles < REFERENCE_N:
         online = base.online_batch_size or base.batch_size
         out["online_batch_size"] = max(4, int(round(min(online, REFERENCE_N) * n_particles / REFERENCE_N)))
@@ -281,8 +297,10 @@ class LearnedFilter(Filter):
     def size_rule(cls, base: Params, dim_x: int, dim_y: int, n_particles: int) -> dict[str, Any]:
         """Settings for a problem of state dimension ``dim_x``, observation dimension ``dim_y`` and
         ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
-        rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths, longer=cls.sized_longer)
+        rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths, longer=cls.sized_longer,
+                              larger_batch=cls.sized_batch)
         keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
+            | ({"batch_size"} if cls.sized_batch else set()) \
             | ({"online_batch_size"} if cls.sized_online else set()) \
             | ({"online_lr"} if cls.sized_online_lr else set())
         return {k: v for k, v in rule.items() if k in keep}
@@ -292,6 +310,7 @@ class LearnedFilter(Filter):
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
     sized_longer: ClassVar[bool] = False           # whether that length grows with n + m (above N = 10^3)
+    sized_batch: ClassVar[bool] = False            # whether the mini-batch grows with n + m (above N = 10^3)
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
     sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr
 

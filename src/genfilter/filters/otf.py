@@ -69,6 +69,7 @@ class OTF(LearnedFilter):
     # a smaller online batch made the max-min noisier (Lorenz-63, N = 250: 5.40 against 3.80 with the
     # written batch): OTF keeps its online batch
     sized_widths, sized_length, sized_online = ("width", "critic_width"), True, False
+    sized_batch = True   # a less noisy max-min on larger problems (quadratic n = 20, N = 10^4: 0.657 -> 0.332)
     online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(200, 2000, log=True),
                                "map_steps": int_range(1, 8), "critic_lr_ratio": log_range(0.1, 1.0),
