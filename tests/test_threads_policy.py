@@ -14,11 +14,12 @@ import pytest
 PROBE = "import genfilter, os, torch; print(os.environ.get('OMP_WAIT_POLICY'))"
 
 
-def _probe(env_policy: str | None) -> str:
+def _probe(env_policy: str | None, code: str = PROBE) -> str:
+    """What ``code`` prints in a fresh interpreter whose OMP_WAIT_POLICY is ``env_policy`` (None: unset)."""
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     if env_policy is not None:
         env["OMP_WAIT_POLICY"] = env_policy
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return out.stdout.strip()
 
 
@@ -32,8 +33,6 @@ def test_a_users_own_policy_is_kept(policy):
 
 
 def test_torch_imported_first_is_reported_not_changed():
-    code = ("import os; os.environ.pop('OMP_WAIT_POLICY', None); import torch; "
-            "from genfilter._torch import passive_openmp; print(passive_openmp(), os.environ.get('OMP_WAIT_POLICY'))")
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "None"]
+    code = ("import torch; from genfilter._torch import passive_openmp; "
+            "import os; print(passive_openmp(), os.environ.get('OMP_WAIT_POLICY'))")
+    assert _probe(None, code).split() == ["False", "None"]

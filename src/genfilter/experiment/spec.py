@@ -93,8 +93,8 @@ def environment(device: str, threads: int | None) -> dict[str, Any]:
     from .._version import __version__
 
     return {"version": __version__, "device": device, "threads": threads or torch.get_num_threads(),
-            "torch": torch.__version__,
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"), "python": platform.python_version(), "host": platform.node()}
+            "torch": torch.__version__, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
+            "python": platform.python_version(), "host": platform.node()}
 
 
 def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, reference: Any = True,
