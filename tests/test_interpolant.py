@@ -20,7 +20,9 @@ from genfilter import problems
 from genfilter.filters.interpolant import FMF, SIFODE, SIFSDE, gamma, gamma_dot
 
 NAMES = ("fmf", "sif-ode", "sif-sde")
-FAST = {"spinup_iters": 800, "online_iters": 32, "lr": 2e-3}
+# decorrelate=False: these tests check the learned velocity itself (under "auto" a Gaussian problem
+# would be transported in u = x − K y, where the exact flow is the identity)
+FAST = {"spinup_iters": 800, "online_iters": 32, "lr": 2e-3, "decorrelate": False}
 
 
 def make(name, seed=0, **kw):

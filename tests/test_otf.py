@@ -15,7 +15,9 @@ from genfilter.problems import BimodalProblem, GaussianProblem
 
 from helpers import kalman_run, small_linear_model, static_error
 
-FAST = dict(spinup_iters=300, online_iters=16, smoothing=0.0)  # reduced budgets for CI; the exact method
+# reduced budgets for CI; the exact method. These tests check the learned Brenier map itself, so they
+# keep x as its input (under decorrelate="auto" a Gaussian problem would transport u = x − K y instead)
+FAST = dict(spinup_iters=300, online_iters=16, smoothing=0.0, decorrelate=False)
 
 
 def _weights(flt) -> list[torch.Tensor]:
@@ -254,7 +256,7 @@ def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
     from genfilter.experiment.run import run
 
     model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
-    r = run(model, gf.filters.make("otf", seed=0), 2000, 10, seed=0, keep_particles=False)
+    r = run(model, gf.filters.make("otf", seed=0, decorrelate=False), 2000, 10, seed=0, keep_particles=False)
     ratio = float(np.mean(r.error) / np.mean(r.floor))
     print("otf linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
     assert ratio < 4.5, ratio
@@ -276,14 +278,17 @@ def test_decorrelated_map_at_the_identity_is_the_enkf_analysis():
     assert np.allclose(xa, xe, atol=1e-4 * np.abs(xe).max()), np.abs(xa - xe).max()
 
 
-def test_decorrelated_linear_gaussian_cycle_meets_issue_12s_target():
-    """The same cycle as above with ``decorrelate``: on a linear-Gaussian model u = x − K y is independent
-    of y, so the map has only the identity to learn; the error must be within 2.0× the Kalman floor
-    (issue 12's target; measured 1.59 on this seed, 1.82 over seeds 0-2, against 3.65 without it)."""
+def test_default_linear_gaussian_cycle_meets_issue_12s_target():
+    """The same cycle as above with the defaults: the first pairs look jointly Gaussian, so
+    ``decorrelate="auto"`` transports u = x − K y, which on a linear-Gaussian model is independent of y
+    (the map has only the identity to learn); the error must be within 2.0× the Kalman floor (issue
+    12's target; measured 1.59 on this seed, 1.81 over seeds 0-2, against 3.65 without it). Catches the
+    Gaussianity test failing on a Gaussian ensemble, or the decision lost after the first step."""
     from genfilter.experiment.run import run
 
     model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
-    r = run(model, gf.filters.make("otf", seed=0, decorrelate=True), 2000, 10, seed=0, keep_particles=False)
+    r = run(model, gf.filters.make("otf", seed=0), 2000, 10, seed=0, keep_particles=False)
+    assert all(step["decorrelated"] for step in r.info["steps"])
     ratio = float(np.mean(r.error) / np.mean(r.floor))
     print("otf decorrelated linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
     assert ratio < 2.0, ratio

@@ -17,8 +17,10 @@ from genfilter.nn import OptimConfig, TimeEmbedding
 from helpers import kalman_run, small_linear_model, static_error
 
 # small, fast settings shared by the 1-D tests (the defaults are sized for the n = 10 benchmark)
+# decorrelate=False: these tests check the bridge itself (under "auto" a Gaussian problem would be
+# bridged in u = x − K y, whose exact bridge is trivial)
 FAST = dict(width=32, depth=2, steps=20, grid_power=1.5, batch_size=32, spinup_iters=150,
-            spinup_stages=4, lr=3e-3)
+            spinup_stages=4, lr=3e-3, decorrelate=False)
 # the tests against exact Gaussian moments train on the raw pairs: the default kernel smoothing
 # widens a Gaussian posterior by design (its closed form is tested below)
 EXACT = {**FAST, "smoothing": 0.0}

@@ -117,8 +117,11 @@ def parse_value(cls: type[Params], name: str, text: str) -> Any:
     if name not in fields:
         raise ValueError(f"{cls._owner()}: unknown parameter {name!r}; known: {', '.join(sorted(fields))}")
     default = fields[name].default
+    choices = fields[name].metadata.get("choices") or ()
+    if text in choices:      # a named choice beside true/false ("auto")
+        return text
     try:
-        if isinstance(default, bool):
+        if isinstance(default, bool) or any(isinstance(c, bool) for c in choices):
             low = text.strip().lower()
             if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
                 raise ValueError

@@ -74,6 +74,10 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
                              doc="kernel smoothing of the training pairs: std of the Gaussian jitter added "
                                  "to standardised x and y of each mini-batch (0 = off)")
     online_lr: float = like(TrainingParams, "online_lr", 3e-4)
+    decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
+                                   doc="as for the other learned filters, but off by default: KRF's likelihood fit "
+                                       "lost on linear-Gaussian posteriors with it (n = 4 / 6 / 8: error/floor "
+                                       "2.99 / 4.34 / 3.51 against 2.16 / 3.08 / 2.48); its own linear part is ``affine``")
 
 
 class KRF(LearnedFilter):

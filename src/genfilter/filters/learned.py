@@ -40,6 +40,7 @@ from ..nn.pairs import independent_pairs
 from ..nn.train import EarlyStopping, OptimConfig
 from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
+from ..gaussianity import GaussianityTest, gaussianity
 from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
@@ -48,6 +49,7 @@ __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Holdou
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
+DECORRELATE = ("auto", True, False)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,9 +94,11 @@ class TrainingParams(FilterParams):
     schedule: str = param("cosine", choices=("cosine", "constant"), doc="learning-rate schedule")
     online_schedule: str = param("constant", choices=("cosine", "constant"),
                                  doc="online learning-rate schedule (cosine: decays to zero within each step)")
-    decorrelate: bool = param(False, doc="learn the transport of u = x − K y, K the ensemble's linear regression of x "
-                                         "on y (the EnKF gain), and add K y_obs back: the map learns only what a "
-                                         "linear update misses (on a Gaussian problem, nothing)")
+    decorrelate: bool | str = param("auto", choices=DECORRELATE, doc="learn the transport of u = x − K y, K the "
+                                    "ensemble's linear regression of x on y (the EnKF gain), and add K y_obs back: "
+                                    "the map learns only what a linear update misses (on a Gaussian problem, "
+                                    "nothing); auto: where the first pairs look jointly Gaussian "
+                                    "(genfilter.gaussianity), held for the run")
     sizing: str = param("auto", choices=("auto", "fixed"),
                         doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
                             "filter's size_rule; fixed: the defaults as written, at every size")
@@ -327,6 +331,8 @@ class LearnedFilter(Filter):
         self.built = False
         self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
         self.dims: tuple[int, int] | None = None
+        self.decorrelated: bool | None = None   # decided at the first analysis (_decide_decorrelation)
+        self.gaussianity: GaussianityTest | None = None
 
     def tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.device)
@@ -335,11 +341,15 @@ class LearnedFilter(Filter):
         n, m = x.shape[1], y.shape[1]
         if self.dims is not None and self.dims != (n, m):
             raise ValueError(f"{self.name}: dimensions changed from {self.dims} to {(n, m)}; call reset()")
+        respun = self._left_gaussian(x, y)
+        if respun:   # the network's input changes meaning (u becomes x): train afresh
+            self.built = False
         spinup = not self.built
         if spinup:   # from the written settings: the same result as run's own call, or the data's size
             self.configure(n, m, x.shape[0])
+            self.decorrelated = False if respun else self._decide_decorrelation(x, y)
         p = self.params
-        gain = ensemble_gain(x, y) if p.decorrelate else None
+        gain = ensemble_gain(x, y) if self.decorrelated else None
         if gain is not None:
             x = x - y @ gain.T
         std = Standardizer(x, y)
@@ -373,9 +383,34 @@ class LearnedFilter(Filter):
         out = xa.detach().cpu().double().numpy()  # Filter.assimilate checks finiteness and divergence
         self.standardizer = std
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
-                     "transport_seconds": t2 - t1, **log, **self.transport_info}
+                     "transport_seconds": t2 - t1, "decorrelated": self.decorrelated, **log, **self.transport_info}
+        if spinup and self.gaussianity is not None:
+            self.info.update({f"gaussianity_{k}": v for k, v in self.gaussianity.as_dict().items()})
+        if respun:
+            self.info["respun"] = True
         xa = std.x_inverse(out)
         return xa if gain is None else xa + y_obs @ gain.T
+
+    def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """``decorrelate`` as given, or for "auto" whether the first pairs look jointly Gaussian."""
+        self.gaussianity = None
+        if self.params.decorrelate != "auto":
+            return bool(self.params.decorrelate)
+        self.gaussianity = gaussianity(np.hstack([x, y]))
+        return self.gaussianity.gaussian
+
+    def _left_gaussian(self, x: np.ndarray, y: np.ndarray) -> bool:
+        """Under "auto", whether the pairs of a later step no longer look Gaussian while the filter
+        transports u = x − K y. Then decorrelation ends for the rest of the run and the network is
+        trained afresh on x: a first forecast can look Gaussian (a narrow initial law) and the
+        posterior stop being so later (Lorenz-63 with one Euler step per observation: z of the
+        kurtosis 0.6 at the first step, 6–34 from step 20). One-way, since the warm-started network's
+        input must keep its meaning, and at a level of 10⁻⁵ per step, so that a long Gaussian run
+        rarely leaves by chance."""
+        if not (self.built and self.decorrelated and self.params.decorrelate == "auto"):
+            return False
+        self.gaussianity = gaussianity(np.hstack([x, y]))
+        return not self.gaussianity.gaussian
 
     def _spinup_key(self, xs: torch.Tensor, ys: torch.Tensor) -> str:
         """What decides the spin-up: class, every setting but the online ones, seed, device, the pairs."""
