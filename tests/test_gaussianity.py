@@ -9,9 +9,9 @@ from genfilter.gaussianity import gaussianity
 
 @pytest.mark.parametrize("n, d", [(100, 4), (300, 12), (3000, 20)])
 def test_gaussian_ensembles_of_any_covariance_pass(n, d):
-    """False alarms at most 1 in 100 draws (the level is 10⁻³): catches a kurtosis mean or standard
-    deviation off by a factor (the z then drifts by several units at these sizes) or a test on
-    unwhitened coordinates (a correlated Gaussian would then fail)."""
+    """False alarms at most 1 in 100 draws (the level is 10⁻⁵): catches a null law off by a factor
+    (the z then drifts by several units) or a test on unwhitened coordinates (a correlated, shifted
+    Gaussian would then fail)."""
     rng = np.random.default_rng(d)
     fails = sum(not gaussianity(rng.standard_normal((n, d)) @ rng.standard_normal((d, d)) + 5.0).gaussian
                 for _ in range(100))
@@ -19,21 +19,38 @@ def test_gaussian_ensembles_of_any_covariance_pass(n, d):
 
 
 def test_non_gaussian_laws_are_rejected():
-    """Each part sees its own departure: y = x² is skewed, an equal two-mode mixture is symmetric and
-    light-tailed (only the kurtosis sees it), a Student-t with 5 degrees of freedom is heavy-tailed."""
+    """Departures of each kind: y = x² (skewed), an equal two-mode mixture (symmetric, light-tailed), a
+    Student-t with 5 degrees of freedom (heavy-tailed), and Lorenz-63's first forecast at N = 100, which
+    Mardia's kurtosis let pass on 15 % of seeds (measured z ≥ 7.2 on 200 seeds)."""
     rng = np.random.default_rng(0)
     x = rng.standard_normal((1000, 4))
-    folded = gaussianity(np.hstack([x, x[:, :2] ** 2 + 0.3 * rng.standard_normal((1000, 2))]))
-    assert folded.skewness_z > folded.skewness_threshold
+    assert not gaussianity(np.hstack([x, x[:, :2] ** 2 + 0.3 * rng.standard_normal((1000, 2))])).gaussian
     two_modes = rng.standard_normal((1000, 3)) + 2.0 * rng.choice([-1.0, 1.0], size=(1000, 1))
-    bimodal = gaussianity(two_modes)
-    assert bimodal.kurtosis_z < -bimodal.kurtosis_threshold and not bimodal.gaussian
+    assert not gaussianity(two_modes).gaussian
     assert not gaussianity(rng.standard_t(5, size=(2000, 3))).gaussian
+    model = gf.models.make("lorenz63")
+    for seed in range(10):
+        r = np.random.default_rng(seed)
+        xf = model.transition(model.sample_initial(100, r), r)
+        test = gaussianity(np.hstack([xf, model.observe(xf, r)]))
+        assert test.z > 1.5 * test.threshold, (seed, test)   # measured at least 7.6 on these seeds
+
+
+def test_the_z_value_follows_its_null_law_and_subsampling_keeps_it():
+    """Over 300 Gaussian draws the z values have mean near 0 and standard deviation near 1 (the
+    lognormal null law; a wrong moment shifts or scales them), and an ensemble above ``MAX_ROWS``
+    gives the same verdict from its fixed subset, deterministically."""
+    rng = np.random.default_rng(5)
+    zs = np.array([gaussianity(rng.standard_normal((400, 6))).z for _ in range(300)])
+    assert abs(zs.mean()) < 0.25 and 0.7 < zs.std() < 1.3, (zs.mean(), zs.std())
+    big = rng.standard_normal((5000, 3))
+    assert gaussianity(big).z == gaussianity(big).z and gaussianity(big).gaussian
+    assert not gaussianity(np.exp(big)).gaussian
 
 
 def test_too_few_samples_or_a_degenerate_coordinate_are_not_called_gaussian():
     rng = np.random.default_rng(1)
-    assert np.isnan(gaussianity(rng.standard_normal((50, 10))).kurtosis_z)
+    assert np.isnan(gaussianity(rng.standard_normal((50, 10))).z)
     z = rng.standard_normal((500, 3))
     assert not gaussianity(np.hstack([z, z[:, :1]])).gaussian          # a repeated coordinate
     with pytest.raises(ValueError, match="level"):

@@ -1,19 +1,19 @@
-"""Does an ensemble look jointly Gaussian? A two-part test on the whitened sample.
+"""Does an ensemble look jointly Gaussian? The Henze–Zirkler test, with its lognormal null law.
 
 Some settings pay only where the joint law of (x, y) is close to Gaussian (there the exact analysis
 is the linear update, and a network should learn only what that misses: ``decorrelate="auto"``).
-A filter sees arrays only, so it asks the data. Two statistics of the sample whitened by its own
-mean and covariance, each compared with its sampling law under a Gaussian:
+A filter sees arrays only, so it asks the data. The Henze–Zirkler statistic is a weighted distance
+between the empirical characteristic function of the sample, whitened by its own mean and
+covariance, and the standard normal's; it is consistent against every alternative and affine
+invariant (Henze & Zirkler 1990), and its null law is close to lognormal with known moments, so the
+answer comes as a z value. At most ``MAX_ROWS`` rows enter (a fixed random subset): the statistic
+costs rows² × d.
 
-* Mardia's multivariate kurtosis ``b₂ = mean(|w|⁴)``, whose mean is ``d(d+2)(N−1)/(N+1)`` and whose
-  standard deviation is ``√(8d(d+2)/N)``: it sees heavy or light tails and several modes;
-* the largest marginal skewness of the whitened coordinates, each with standard deviation ``√(6/N)``:
-  it sees an asymmetric law (``y = x²``) whose kurtosis happens to be close to Gaussian.
-
-Half of the false-alarm ``level`` goes to each part, the skewness half split over the ``d``
-coordinates (Bonferroni). Measured on first forecasts (three seeds each; ``z`` of the kurtosis, of
-the largest skewness): linear-Gaussian n = 4–8, N = 100–10⁴: |z| ≤ 2.5 and ≤ 3.1; quadratic
-n = 2–40, N = 10³–10⁴: ≥ 39 and ≥ 30; Lorenz-63, N = 100: ≥ 10 and ≥ 4.0.
+An earlier form (Mardia's kurtosis and the largest whitened skewness) let 15 % of Lorenz-63's first
+forecasts at N = 100 pass as Gaussian at the same level; a decorrelated start then lost a mode
+(seed 3: mean aa-SW2 6.25 against 2.29). Measured z on first forecasts: Lorenz-63 N = 100: ≥ 7.2
+(1st percentile of 200 seeds), N = 250: ≥ 14; linear-Gaussian n = 4–8, N = 2000: −2.0 to 1.3
+(5 seeds each); Gaussian samples of 4–12 dimensions and 100–2000 rows: at most 3.8 in 800 draws.
 """
 from __future__ import annotations
 
@@ -23,29 +23,28 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtri
 
-__all__ = ["GaussianityTest", "gaussianity", "MIN_SAMPLES_PER_DIM"]
+__all__ = ["GaussianityTest", "gaussianity", "MIN_SAMPLES_PER_DIM", "MAX_ROWS"]
 
-# below this many samples per dimension the whitened sample's moments are dominated by the
-# covariance estimate itself, and the test answers "not shown Gaussian"
+# below this many samples per dimension the lognormal null law is no longer a fair guide, and the
+# test answers "not shown Gaussian"
 MIN_SAMPLES_PER_DIM = 10
+MAX_ROWS = 2000
 
 
 @dataclass(frozen=True)
 class GaussianityTest:
-    """The two standardised statistics, their thresholds, and the verdict."""
+    """The Henze–Zirkler z value (its log against the lognormal null law), the threshold, the verdict."""
 
-    kurtosis_z: float
-    skewness_z: float
-    kurtosis_threshold: float
-    skewness_threshold: float
+    z: float
+    threshold: float
 
     @property
     def gaussian(self) -> bool:
-        """Both statistics within their thresholds (NaN, from too few samples, is never Gaussian)."""
-        return bool(abs(self.kurtosis_z) <= self.kurtosis_threshold and self.skewness_z <= self.skewness_threshold)
+        """z within the threshold (NaN, from too few samples, is never Gaussian)."""
+        return bool(self.z <= self.threshold)
 
     def as_dict(self) -> dict[str, float | bool]:
-        return {"kurtosis_z": self.kurtosis_z, "skewness_z": self.skewness_z, "gaussian": self.gaussian}
+        return {"z": self.z, "gaussian": self.gaussian}
 
 
 def gaussianity(z: np.ndarray, *, level: float = 1e-5) -> GaussianityTest:
@@ -55,20 +54,37 @@ def gaussianity(z: np.ndarray, *, level: float = 1e-5) -> GaussianityTest:
         raise ValueError(f"gaussianity: expected an (N, d) array, got shape {z.shape}")
     if not 0.0 < level < 1.0:
         raise ValueError(f"gaussianity: level must lie in (0, 1), got {level!r}")
+    threshold = float(ndtri(1.0 - level))
     n, d = z.shape
-    kurt_thr = float(ndtri(1.0 - level / 4.0))            # two-sided, level / 2
-    skew_thr = float(ndtri(1.0 - level / (4.0 * d)))      # two-sided, level / 2 over d coordinates
-    nan = GaussianityTest(math.nan, math.nan, kurt_thr, skew_thr)
     if n < MIN_SAMPLES_PER_DIM * d or not np.all(np.isfinite(z)):
-        return nan
+        return GaussianityTest(math.nan, threshold)
+    if n > MAX_ROWS:
+        z = z[np.sort(np.random.default_rng(0).choice(n, MAX_ROWS, replace=False))]
+        n = MAX_ROWS
     centred = z - z.mean(axis=0)
-    cov = centred.T @ centred / n
     try:
-        chol = np.linalg.cholesky(cov)
+        chol = np.linalg.cholesky(centred.T @ centred / n)
     except np.linalg.LinAlgError:        # a coordinate that is (a combination of) the others
-        return nan
+        return GaussianityTest(math.nan, threshold)
     w = np.linalg.solve(chol, centred.T).T
-    b2 = float(np.mean(np.sum(w * w, axis=1) ** 2))
-    kurtosis_z = (b2 - d * (d + 2) * (n - 1) / (n + 1)) / math.sqrt(8.0 * d * (d + 2) / n)
-    skewness_z = float(np.max(np.abs(np.mean(w ** 3, axis=0)))) / math.sqrt(6.0 / n)
-    return GaussianityTest(float(kurtosis_z), skewness_z, kurt_thr, skew_thr)
+    return GaussianityTest(_henze_zirkler_z(w), threshold)
+
+
+def _henze_zirkler_z(w: np.ndarray) -> float:
+    """The statistic of whitened rows ``w`` (n, d) at the usual smoothing β, as a z value of its log."""
+    n, d = w.shape
+    b2 = 0.5 * ((2 * d + 1) * n / 4.0) ** (2.0 / (d + 4))      # β², β = ((2d+1) n / 4)^(1/(d+4)) / √2
+    sq = np.sum(w * w, axis=1)
+    pair = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (w @ w.T), 0.0)   # squared distances
+    stat = (np.exp(-0.5 * b2 * pair).sum() / n
+            - 2.0 * (1 + b2) ** (-d / 2) * np.exp(-0.5 * b2 / (1 + b2) * sq).sum()
+            + n * (1 + 2 * b2) ** (-d / 2))
+    a, c = 1 + 2 * b2, (1 + b2) * (1 + 3 * b2)
+    b4, b8 = b2 * b2, b2 ** 4
+    mean = 1 - a ** (-d / 2) * (1 + d * b2 / a + d * (d + 2) * b4 / (2 * a * a))
+    var = (2 * (1 + 4 * b2) ** (-d / 2)
+           + 2 * a ** (-d) * (1 + 2 * d * b4 / a ** 2 + 3 * d * (d + 2) * b8 / (4 * a ** 4))
+           - 4 * c ** (-d / 2) * (1 + 3 * d * b4 / (2 * c) + d * (d + 2) * b8 / (2 * c * c)))
+    log_sd = math.sqrt(math.log1p(var / mean ** 2))
+    log_mean = math.log(mean) - 0.5 * log_sd ** 2
+    return (math.log(max(stat, 1e-300)) - log_mean) / log_sd

@@ -403,10 +403,10 @@ class LearnedFilter(Filter):
         """Under "auto", whether the pairs of a later step no longer look Gaussian while the filter
         transports u = x − K y. Then decorrelation ends for the rest of the run and the network is
         trained afresh on x: a first forecast can look Gaussian (a narrow initial law) and the
-        posterior stop being so later (Lorenz-63 with one Euler step per observation: z of the
-        kurtosis 0.6 at the first step, 6–34 from step 20). One-way, since the warm-started network's
-        input must keep its meaning, and at a level of 10⁻⁵ per step, so that a long Gaussian run
-        rarely leaves by chance."""
+        posterior stop being so later (Lorenz-63 with one Euler step per observation, seed 0:
+        Henze–Zirkler z −1.3 at the first step, 4.3 at the sixth at N = 100, 9.0 at the third at
+        N = 1000). One-way, since the warm-started network's input must keep its meaning, and at a
+        level of 10⁻⁵ per step, so that a long Gaussian run rarely leaves by chance."""
         if not (self.built and self.decorrelated and self.params.decorrelate == "auto"):
             return False
         self.gaussianity = gaussianity(np.hstack([x, y]))
