@@ -164,15 +164,17 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
     return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
 
 
-def input_growth(dim_x: int, dim_y: int, n_particles: int) -> float:
+def input_growth(dim_x: int, dim_y: int, n_particles: int | None) -> float:
     """How much more a problem with more inputs than the reference's is given, as far as the pairs
-    beyond 10^3 support it: ``min(N / 10^3, (n + m) / 15)`` within [1, 4]."""
-    return min(GROWTH_CAP, max(1.0, min(n_particles / REFERENCE_N, (dim_x + dim_y) / REFERENCE_INPUTS)))
+    beyond 10^3 support it: ``min(N / 10^3, (n + m) / 15)`` within [1, 4]; with ``n_particles=None``
+    the inputs alone decide, ``(n + m) / 15`` within [1, 4]."""
+    pairs = math.inf if n_particles is None else n_particles / REFERENCE_N
+    return min(GROWTH_CAP, max(1.0, min(pairs, (dim_x + dim_y) / REFERENCE_INPUTS)))
 
 
 def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
                    widths: tuple[str, ...] = ("width",), longer: bool = False,
-                   larger_batch: bool = False) -> dict[str, Any]:
+                   larger_batch: bool | str = False) -> dict[str, Any]:
     """The shared size rule: training length and network widths from the array sizes n, m, N.
 
     * **Spin-up length in passes over the pairs.** The defaults make ``P0 = spinup_iters ·
@@ -195,6 +197,10 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       OTF n = 20 0.657 -> 0.332, n = 40 0.633 / 0.686 -> 0.490 / 0.570 (seeds 0 / 1); SBF n = 20
       0.532 -> 0.384. At n = 10 (where the factor is 1) 1024 pairs were worse over the cycle (3 seeds:
       0.355 against 0.317). The online batch follows it unless set (both filters keep their own).
+      With ``larger_batch="inputs"`` (SBF) the factor is ``(n + m) / 15`` within [1, 4] at every N:
+      SBF's batch counts trajectories simulated afresh at each half-step, not a refit of the pairs, so
+      the pairs' cap does not apply. Quadratic n = 30, N = 10^3, seeds 0-2: 96 trajectories 0.713
+      (0.764 / 0.691 / 0.685) against 0.752 with 32 (EnKF 0.924).
     * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
       online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
@@ -221,7 +227,8 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     out: dict[str, Any] = {}
     batch = min(base.batch_size, n_particles)
     if larger_batch:
-        batch = min(n_particles, int(round(base.batch_size * growth)))
+        batch_growth = input_growth(dim_x, dim_y, None) if larger_batch == "inputs" else growth
+        batch = min(n_particles, int(round(base.batch_size * batch_growth)))
         out["batch_size"] = batch
     passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
     grown = growth if longer else 1.0
@@ -314,7 +321,8 @@ class LearnedFilter(Filter):
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
     sized_longer: ClassVar[bool] = False           # whether that length grows with n + m (above N = 10^3)
-    sized_batch: ClassVar[bool] = False            # whether the mini-batch grows with n + m (above N = 10^3)
+    # whether the mini-batch grows with n + m: True above N = 10^3 (as the pairs allow), "inputs" at every N
+    sized_batch: ClassVar[bool | str] = False
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
     sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr
 
