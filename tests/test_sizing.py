@@ -177,3 +177,17 @@ def test_run_records_hash_the_applied_settings():
 def test_bad_sizing_value_is_one_line_error():
     with pytest.raises(ValueError, match="sizing"):
         gf.filters.make("fmf", sizing="big")
+
+
+def test_krf_online_steps_make_the_written_passes_below_10_3_pairs():
+    """Below N = 10^3 KRF's batch is capped at N, so the written 64 online iterations would refit 100
+    pairs 64 times a step; the rule keeps the passes of N = 10^3 (Lorenz-63, N = 250, seeds 0-4: 2.73
+    against 3.98). Catches the rule lost, applied at N >= 10^3, or overriding a budget or a count given."""
+    assert gf.filters.make("krf").configure(3, 1, 100).online_iters == 17
+    assert gf.filters.make("krf").configure(3, 1, 250).online_iters == 17
+    assert gf.filters.make("krf").configure(3, 1, 500).online_iters == 32
+    assert gf.filters.make("krf").configure(3, 1, 1000).online_iters == 64
+    assert gf.filters.make("krf").configure(10, 5, 10_000).online_iters == 64
+    assert gf.filters.make("krf", online_iters=40).configure(3, 1, 100).online_iters == 40
+    assert gf.filters.make("krf", budget=4).configure(3, 1, 100).online_iters == 64
+    assert gf.filters.make("otf").configure(3, 1, 100).online_iters == gf.filters.make("otf").nominal.online_iters

@@ -45,7 +45,7 @@ from ..nn.monotone import MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams,
-                      level_rate, pairs_per_input)
+                      level_rate, online_passes, pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -102,8 +102,14 @@ class KRF(LearnedFilter):
 
         And OTF's online rate for the budget (:func:`~genfilter.filters.learned.level_rate`): at the
         written rate level 16 was worse than level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002:
-        0.557 / 0.728 / 0.369 against 0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there."""
-        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
+        0.557 / 0.728 / 0.369 against 0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there.
+
+        And below N = 10^3 the online steps make the written passes over the pairs
+        (:func:`~genfilter.filters.learned.online_passes`: 17 iterations at N = 100 and 250, 32 at 500):
+        at N = 100 the written 64 refit 100 pairs 64 times a step. Lorenz-63, mean aa-SW2 (this
+        project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.61 against 5.34."""
+        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base),
+                "online_iters": online_passes(base, n_particles)}
         if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
             rule["holdout"] = 0.2
         return rule

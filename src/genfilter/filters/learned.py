@@ -45,7 +45,7 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input", "input_growth",
+           "sized_settings", "pairs_per_input", "input_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
@@ -244,6 +244,16 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     for name in (w for w in widths if hasattr(base, w)):   # a user's filter may have no width
         out[name] = max(4, int(round(getattr(base, name) * grow)))
     return out
+
+
+def online_passes(base: Params, n_particles: int) -> int:
+    """The online iterations that make, over N pairs, the passes the written count makes at N = 10^3
+    (at most the written count): below 10^3 a batch capped at N would otherwise refit the same few
+    pairs ``online_iters`` times per step. Used by KRF, which keeps its batch (a smaller one was
+    worse); nothing changes at N >= 10^3."""
+    passes = base.online_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N
+    batch = min(base.batch_size, n_particles)
+    return min(base.online_iters, max(1, math.ceil(passes * n_particles / batch)))
 
 
 def level_rate(filter_cls, base: Params) -> dict[str, Any]:
