@@ -107,7 +107,7 @@ class KRF(LearnedFilter):
         And below N = 10^3 the online steps make the written passes over the pairs
         (:func:`~genfilter.filters.learned.online_passes`: 17 iterations at N = 100 and 250, 32 at 500):
         at N = 100 the written 64 refit 100 pairs 64 times a step. Lorenz-63, mean aa-SW2 (this
-        project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.61 against 5.34."""
+        project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.68 against 5.34."""
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base),
                 "online_iters": online_passes(base, n_particles)}
         if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
