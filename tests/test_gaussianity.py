@@ -95,3 +95,16 @@ def test_auto_decorrelation_ends_for_good_once_the_pairs_stop_looking_gaussian()
     assert not second["gaussianity_gaussian"]
     third = step(rng.standard_normal((600, 2)))
     assert not third["decorrelated"] and not third["spinup"] and "respun" not in third
+
+
+def test_decorrelate_reads_auto_and_true_false_from_the_command_line():
+    """``--set decorrelate=...`` takes "auto" and the usual true/false words, and a bad word names the
+    allowed values (catches "auto" read as a boolean, or a message that says "as str")."""
+    from genfilter.filters.otf import OTFParams
+    from genfilter.params import parse_value
+
+    assert [parse_value(OTFParams, "decorrelate", t) for t in ("auto", "true", "off", "1")] == ["auto", True, False, True]
+    with pytest.raises(ValueError, match="one of 'auto', True, False"):
+        parse_value(OTFParams, "decorrelate", "maybe")
+    with pytest.raises(ValueError, match="invalid"):
+        gf.filters.make("otf", decorrelate="yes")

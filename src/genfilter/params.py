@@ -131,8 +131,8 @@ def parse_value(cls: type[Params], name: str, text: str) -> Any:
         if isinstance(default, float):
             return float(text)
     except ValueError:
-        raise ValueError(f"{cls._owner()}: parameter {name!r}: cannot read {text!r} as "
-                         f"{type(default).__name__}") from None
+        kind = _allowed(fields[name]) if choices else type(default).__name__
+        raise ValueError(f"{cls._owner()}: parameter {name!r}: cannot read {text!r} as {kind}") from None
     return text
 
 
