@@ -77,7 +77,7 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
                                        "lost on linear-Gaussian posteriors with it (n = 4 / 6 / 8: error/floor "
-                                       "2.99 / 4.34 / 3.51 against 2.16 / 3.08 / 2.48); its own linear part is ``affine``")
+                                       "2.99 / 4.34 / 3.51 against 2.16 / 3.09 / 2.48); its own linear part is ``affine``")
 
 
 class KRF(LearnedFilter):
