@@ -35,12 +35,12 @@ import torch
 
 from .._torch import synchronize
 from .._validate import check_int
+from ..gaussianity import GaussianityTest, gaussianity
 from ..nn.mlp import ACTIVATIONS
 from ..nn.pairs import independent_pairs
 from ..nn.train import EarlyStopping, OptimConfig
 from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
-from ..gaussianity import GaussianityTest, gaussianity
 from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
@@ -230,9 +230,10 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
         batch_growth = input_growth(dim_x, dim_y, None) if larger_batch == "inputs" else growth
         batch = min(n_particles, int(round(base.batch_size * batch_growth)))
         out["batch_size"] = batch
-    passes = base.spinup_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N * min(1.0, r) ** PASS_EXPONENT
     grown = growth if longer else 1.0
-    out["spinup_iters"] = min(int(round(base.spinup_iters * grown)), max(1, math.ceil(passes * n_particles / batch)))
+    out["spinup_iters"] = min(int(round(base.spinup_iters * grown)),
+                              _iterations_for_passes(base.spinup_iters, base.batch_size, batch, n_particles,
+                                                     share=min(1.0, r) ** PASS_EXPONENT))
     if n_particles < REFERENCE_N:
         online = base.online_batch_size or base.batch_size
         out["online_batch_size"] = max(4, int(round(min(online, REFERENCE_N) * n_particles / REFERENCE_N)))
@@ -246,14 +247,21 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     return out
 
 
+def _iterations_for_passes(iters: int, written_batch: int, batch: int, n_particles: int, *,
+                           share: float = 1.0) -> int:
+    """Iterations of ``batch`` over N pairs that make ``share`` × the passes over the pairs that
+    ``iters`` iterations of the written batch make at N = 10^3 (at least one)."""
+    passes = iters * min(written_batch, REFERENCE_N) / REFERENCE_N * share
+    return max(1, math.ceil(passes * n_particles / batch))
+
+
 def online_passes(base: Params, n_particles: int) -> int:
     """The online iterations that make, over N pairs, the passes the written count makes at N = 10^3
     (at most the written count): below 10^3 a batch capped at N would otherwise refit the same few
     pairs ``online_iters`` times per step. Used by KRF, which keeps its batch (a smaller one was
     worse); nothing changes at N >= 10^3."""
-    passes = base.online_iters * min(base.batch_size, REFERENCE_N) / REFERENCE_N
     batch = min(base.batch_size, n_particles)
-    return min(base.online_iters, max(1, math.ceil(passes * n_particles / batch)))
+    return min(base.online_iters, _iterations_for_passes(base.online_iters, base.batch_size, batch, n_particles))
 
 
 def level_rate(filter_cls, base: Params) -> dict[str, Any]:
@@ -414,8 +422,7 @@ class LearnedFilter(Filter):
         self.gaussianity = None
         if self.params.decorrelate != "auto":
             return bool(self.params.decorrelate)
-        self.gaussianity = gaussianity(np.hstack([x, y]))
-        return self.gaussianity.gaussian
+        return self._test_pairs(x, y).gaussian
 
     def _left_gaussian(self, x: np.ndarray, y: np.ndarray) -> bool:
         """Under "auto", whether the pairs of a later step no longer look Gaussian while the filter
@@ -427,8 +434,12 @@ class LearnedFilter(Filter):
         level of 10⁻⁵ per step, so that a long Gaussian run rarely leaves by chance."""
         if not (self.built and self.decorrelated and self.params.decorrelate == "auto"):
             return False
+        return not self._test_pairs(x, y).gaussian
+
+    def _test_pairs(self, x: np.ndarray, y: np.ndarray) -> GaussianityTest:
+        """The Gaussianity test of the joint pairs, kept for ``info``."""
         self.gaussianity = gaussianity(np.hstack([x, y]))
-        return not self.gaussianity.gaussian
+        return self.gaussianity
 
     def _spinup_key(self, xs: torch.Tensor, ys: torch.Tensor) -> str:
         """What decides the spin-up: class, every setting but the online ones, seed, device, the pairs."""
