@@ -81,26 +81,32 @@ def test_interpolant_spinups_grow_with_the_inputs_where_the_pairs_allow():
 def test_otf_and_sbf_batches_grow_with_the_inputs():
     """OTF's max-min and SBF's IPF half-steps are noisy in the mini-batch: at N = 10^4, n = 20 OTF's
     first analysis was 0.269 with 256 pairs and 0.133 with 1024, SBF's 0.215 with 32 trajectories and
-    0.138 with 128, while at n = 10 (the reference's inputs) 1024 pairs were worse over the cycle. The
-    batch is the written one x min(N / 10^3, (n + m) / 15) within [1, 4]; SBF's, whose trajectories are
-    simulated afresh, x (n + m) / 15 within [1, 4] at every N (n = 30, N = 10^3: 0.713 against 0.752).
-    Catches the growth lost, grown at the reference size, OTF's grown below N = 10^3, SBF's capped by
-    the pairs, uncapped, a user's batch overridden, or given to the interpolants and KRF (whose spin-ups
-    grow in length instead)."""
+    0.138 with 128, while at n = 10 (the reference's inputs) 1024 pairs were worse over the cycle. OTF's
+    batch is the written one x min(N / 10^3, (n + m) / 15) within [1, 4]. SBF's, whose trajectories are
+    simulated afresh, is x max((n + m) / 15, sqrt(N / 10^3)) within [1, 4] at every N (n = 30, N = 10^3:
+    0.713 against 0.752; n = 10, N = 10^4: 0.411 against 0.518 at 101 trajectories).
+    Catches the growth lost, OTF's grown at the reference size or below N = 10^3, SBF's capped by the
+    pairs or not grown with N, uncapped, a user's batch overridden, or given to the interpolants and KRF
+    (whose spin-ups grow in length instead)."""
     for name, written in (("otf", 256), ("sbf", 32)):
         flt = lambda **kw: gf.filters.make(name, **kw)
         assert flt().configure(40, 20, 10_000).batch_size == 4 * written      # 60 inputs: 4x
-        assert flt().configure(20, 10, 10_000).batch_size == 2 * written      # 30 inputs: 2x
-        assert flt().configure(10, 5, 10**6).batch_size == written            # reference inputs
         assert flt().configure(3, 1, 100).batch_size == min(written, 100)     # Lorenz-63's size
         assert flt().configure(100, 50, 10**6).batch_size == 4 * written      # capped
         assert flt(batch_size=48).configure(40, 20, 10_000).batch_size == 48
         assert flt().configure(40, 20, 10_000).online_batch_size == 0         # online follows the batch
     otf, sbf = gf.filters.make("otf"), gf.filters.make("sbf")
+    assert otf.configure(20, 10, 10_000).batch_size == 2 * 256                 # 30 inputs: 2x
+    assert otf.configure(10, 5, 10**6).batch_size == 256                       # reference inputs
     assert otf.configure(20, 10, 1500).batch_size == round(1.5 * 256)          # as far as the pairs allow
     assert otf.configure(30, 15, 1000).batch_size == 256                       # no pairs beyond 10^3
-    assert sbf.configure(20, 10, 1500).batch_size == 2 * 32                    # the inputs alone
+    assert sbf.configure(20, 10, 1000).batch_size == 2 * 32                    # the inputs alone
     assert sbf.configure(30, 15, 1000).batch_size == 3 * 32
+    assert sbf.configure(10, 5, 1000).batch_size == 32                         # the reference size
+    assert sbf.configure(10, 5, 10_000).batch_size == round(32 * 10 ** 0.5)    # sqrt(N / 10^3) = 3.16
+    assert sbf.configure(20, 10, 10_000).batch_size == round(32 * 10 ** 0.5)   # the larger of the two
+    assert sbf.configure(3, 1, 5000).batch_size == round(32 * 5 ** 0.5)
+    assert sbf.configure(10, 5, 10**6).batch_size == 4 * 32                    # capped
     assert sbf.configure(30, 15, 60).batch_size == 60                          # never beyond N
     assert gf.filters.make("otf").configure(40, 20, 10_000).spinup_iters == 500   # within the passes
     for name in ("fmf", "sif-ode", "sif-sde", "krf"):

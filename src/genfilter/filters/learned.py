@@ -45,7 +45,7 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input", "input_growth", "online_passes",
+           "sized_settings", "pairs_per_input", "input_growth", "trajectory_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
@@ -172,6 +172,15 @@ def input_growth(dim_x: int, dim_y: int, n_particles: int | None) -> float:
     return min(GROWTH_CAP, max(1.0, min(pairs, (dim_x + dim_y) / REFERENCE_INPUTS)))
 
 
+def trajectory_growth(dim_x: int, dim_y: int, n_particles: int) -> float:
+    """How many more trajectories a simulated-bridge step gets (SBF): the larger of ``(n + m) / 15``
+    and ``sqrt(N / 10^3)``, within [1, 4]. More inputs make each IPF half-step noisier; more pairs
+    make the sampling error smaller, so the same trajectory noise becomes the larger share of the error.
+    The square root grows the cost more slowly than the pairs."""
+    grow = max((dim_x + dim_y) / REFERENCE_INPUTS, math.sqrt(n_particles / REFERENCE_N))
+    return min(GROWTH_CAP, max(1.0, grow))
+
+
 def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
                    widths: tuple[str, ...] = ("width",), longer: bool = False,
                    larger_batch: bool | str = False) -> dict[str, Any]:
@@ -197,10 +206,12 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
       OTF n = 20 0.657 -> 0.332, n = 40 0.633 / 0.686 -> 0.490 / 0.570 (seeds 0 / 1); SBF n = 20
       0.532 -> 0.384. At n = 10 (where the factor is 1) 1024 pairs were worse over the cycle (3 seeds:
       0.355 against 0.317). The online batch follows it unless set (both filters keep their own).
-      With ``larger_batch="inputs"`` (SBF) the factor is ``(n + m) / 15`` within [1, 4] at every N:
-      SBF's batch counts trajectories simulated afresh at each half-step, not a refit of the pairs, so
-      the pairs' cap does not apply. Quadratic n = 30, N = 10^3, seeds 0-2: 96 trajectories 0.713
-      (0.764 / 0.691 / 0.685) against 0.752 with 32 (EnKF 0.924).
+      With ``larger_batch="trajectories"`` (SBF) the factor is :func:`trajectory_growth`, the larger
+      of ``(n + m) / 15`` and ``sqrt(N / 10^3)`` within [1, 4]: SBF's batch counts trajectories simulated
+      afresh at each half-step, not a refit of the pairs, so the pairs' cap does not apply, and with
+      more pairs its IPF noise is a larger share of the error. Quadratic n = 30, N = 10^3, seeds 0-2: 96
+      trajectories 0.713 (0.764 / 0.691 / 0.685) against 0.752 with 32 (EnKF 0.924); n = 10, N = 10^4,
+      seeds 0-2: 101 trajectories 0.401 / 0.363 / 0.468 against 0.506 / 0.425 / 0.622 with 32 (EnKF 0.846).
     * **Online passes.** Below N = 10^3 the online mini-batch shrinks in proportion to N, so each
       online step makes as many passes over its pairs as at 10^3 (the budget level keeps its
       iteration count): at N = 100 the written batch, capped at N, would refit all pairs at every
@@ -227,7 +238,7 @@ def sized_settings(base: Params, dim_x: int, dim_y: int, n_particles: int, *,
     out: dict[str, Any] = {}
     batch = min(base.batch_size, n_particles)
     if larger_batch:
-        batch_growth = input_growth(dim_x, dim_y, None) if larger_batch == "inputs" else growth
+        batch_growth = trajectory_growth(dim_x, dim_y, n_particles) if larger_batch == "trajectories" else growth
         batch = min(n_particles, int(round(base.batch_size * batch_growth)))
         out["batch_size"] = batch
     grown = growth if longer else 1.0
@@ -339,7 +350,8 @@ class LearnedFilter(Filter):
     sized_widths: ClassVar[tuple[str, ...]] = ()   # the widths the rule scales
     sized_length: ClassVar[bool] = False           # whether it sets spinup_iters
     sized_longer: ClassVar[bool] = False           # whether that length grows with n + m (above N = 10^3)
-    # whether the mini-batch grows with n + m: True above N = 10^3 (as the pairs allow), "inputs" at every N
+    # whether the mini-batch grows with n + m: True above N = 10^3 (as the pairs allow); "trajectories"
+    # with n + m or sqrt(N / 10^3) at every N (trajectory_growth)
     sized_batch: ClassVar[bool | str] = False
     sized_online: ClassVar[bool] = False           # whether it sets online_batch_size
     sized_online_lr: ClassVar[bool] = False        # whether it sets online_lr

@@ -259,8 +259,9 @@ class SBF(LearnedFilter):
     sized_widths, sized_length, sized_online = ("width",), False, False
     sized_online_lr = True
     # less noisy IPF half-steps on larger problems (quadratic n = 20, N = 10^4: 0.532 -> 0.384), at every N:
-    # the trajectories are simulated afresh, so the pairs do not cap it (n = 30, N = 10^3: 0.752 -> 0.713)
-    sized_batch = "inputs"
+    # the trajectories are simulated afresh, so the pairs do not cap it (n = 30, N = 10^3: 0.752 -> 0.713);
+    # and with more pairs (n = 10, N = 10^4, seeds 0-2: 0.518 -> 0.411 at 101 trajectories)
+    sized_batch = "trajectories"
     search_space = {"stage1": {**TRAINING_SPACE, "batch_size": int_range(16, 128, log=True),
                                "spinup_iters": int_range(100, 600, log=True), "spinup_stages": int_range(2, 6),
                                "steps": int_range(10, 40), "g": log_range(0.3, 3.0)},
