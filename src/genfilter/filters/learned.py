@@ -156,7 +156,7 @@ REFERENCE_PAIRS_PER_INPUT = REFERENCE_N / REFERENCE_INPUTS
 PASS_EXPONENT = 0.25      # spin-up passes over the pairs x min(1, r)^0.25
 WIDTH_EXPONENT = 0.3      # hidden widths x r^0.3, clipped to [1, 2] x the default
 WIDTH_CLIP = (1.0, 2.0)
-GROWTH_CAP = 4.0          # input_growth's cap: at most 4x the written spin-up count or batch
+GROWTH_CAP = 4.0          # input_growth's and trajectory_growth's cap: at most 4x the written count or batch
 
 
 def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
@@ -164,12 +164,10 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
     return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
 
 
-def input_growth(dim_x: int, dim_y: int, n_particles: int | None) -> float:
+def input_growth(dim_x: int, dim_y: int, n_particles: int) -> float:
     """How much more a problem with more inputs than the reference's is given, as far as the pairs
-    beyond 10^3 support it: ``min(N / 10^3, (n + m) / 15)`` within [1, 4]; with ``n_particles=None``
-    the inputs alone decide, ``(n + m) / 15`` within [1, 4]."""
-    pairs = math.inf if n_particles is None else n_particles / REFERENCE_N
-    return min(GROWTH_CAP, max(1.0, min(pairs, (dim_x + dim_y) / REFERENCE_INPUTS)))
+    beyond 10^3 support it: ``min(N / 10^3, (n + m) / 15)`` within [1, 4]."""
+    return min(GROWTH_CAP, max(1.0, min(n_particles / REFERENCE_N, (dim_x + dim_y) / REFERENCE_INPUTS)))
 
 
 def trajectory_growth(dim_x: int, dim_y: int, n_particles: int) -> float:
