@@ -3,7 +3,7 @@ switch and crossing counts are known by construction. Each test says what it wou
 import numpy as np
 import pytest
 
-from genfilter.metrics import mode_switching, path_crossings, truth_switching
+from genfilter.metrics import mode_switching, mode_weight_error, path_crossings, truth_switching
 
 
 def _traj(*steps):
@@ -151,3 +151,57 @@ def test_analysis_crossings_is_zero_for_monotone_maps_one_for_reversing_and_half
     assert abs(analysis_crossings(f, f[rng.permutation(4000)], (0,)) - 0.5) < 0.03   # scrambled
     with pytest.raises(ValueError):
         analysis_crossings(f, f[:10], (0,))
+
+
+# -- mode_weight_error ---------------------------------------------------------------------------------
+def test_mode_weight_error_is_the_share_gap_per_mode_coordinate():
+    """Reference: x_1 split 50/50, x_2 all positive. An ensemble with 80 % of x_1 positive and
+    x_2 split 50/50 is off by 0.3 and 0.5: the mean over both is 0.4, x_1 alone 0.3. A measure of
+    the unasked coordinate, of distances rather than shares, or of |mean| would not give these."""
+    ref = np.column_stack([np.repeat([-1.0, 1.0], 500), np.full(1000, 2.0)])
+    x = np.column_stack([np.r_[np.full(2, -5.0), np.full(8, 0.1)], np.repeat([-1.0, 1.0], 5)])
+    assert mode_weight_error(x, ref, (0,)) == pytest.approx(0.3)
+    assert mode_weight_error(x, ref, (0, 1)) == pytest.approx(0.4)
+    assert mode_weight_error(x, ref, [1]) == pytest.approx(0.5)
+
+
+def test_mode_weight_error_of_reference_draws_is_sampling_noise_only():
+    """N draws of an even bimodal law against a fine quantile grid of it: the expected error is
+    0.4 / sqrt(N) (0.013 at N = 1000); five times that bounds it. All particles in one mode scores
+    0.5 (catches a sign convention that puts zero or the grid's midpoints on the wrong side)."""
+    rng = np.random.default_rng(3)
+    u = (np.arange(10_000) + 0.5) / 10_000
+    grid = np.where(u < 0.5, -1.0, 1.0)[:, None] + 0.1 * (u[:, None] - 0.5)
+    x = rng.choice([-1.0, 1.0], size=(1000, 1)) + 0.05 * rng.standard_normal((1000, 1))
+    assert mode_weight_error(x, grid, 0) < 5 * 0.4 / np.sqrt(1000)
+    assert mode_weight_error(np.abs(x), grid, 0) == pytest.approx(0.5, abs=1e-3)
+
+
+def test_mode_weight_error_refuses_mismatched_shapes_and_bad_coords():
+    with pytest.raises(ValueError, match="coordinates"):
+        mode_weight_error(np.zeros((5, 2)), np.zeros((5, 3)), (0,))
+    with pytest.raises(ValueError, match="out of range"):
+        mode_weight_error(np.zeros((5, 2)), np.zeros((5, 2)), (2,))
+
+
+def test_runs_record_the_mode_weight_error_where_the_model_has_modes():
+    """A quadratic run scores each step's mode weights against its reference (summary, record and
+    the aggregated figures); a linear-Gaussian run, whose model has no modes, has none. The EnKF
+    keeps a unimodal ensemble straddling zero, so its error is finite and at most 0.5 (catches the
+    field computed from the forecast, left NaN, or attached to models without modes)."""
+    import genfilter as gf
+    from genfilter.experiment.aggregate import FIGURES
+
+    res = gf.run(gf.models.make("quadratic", dim=2), gf.filters.make("enkf"), n_particles=200, n_steps=3,
+                 seed=1, reference_size=20_000, cache=False)
+    assert res.mode_weight_error.shape == (3,)
+    assert np.all((res.mode_weight_error >= 0) & (res.mode_weight_error <= 0.5))
+    xa = res.particles[-1]
+    assert res.mode_weight_error[-1] == pytest.approx(mode_weight_error(xa, res.reference.quantiles[-1], (1,)))
+    rec = res.to_record()
+    assert len(rec["mode_weight_error"]) == 3
+    assert rec["summary"]["mode_weight_error"] == pytest.approx(float(np.mean(res.mode_weight_error)))
+    assert "mode_weight_error" in FIGURES
+    lg = gf.run(gf.models.make("linear-gaussian", dim=2), gf.filters.make("enkf"), n_particles=100, n_steps=2,
+                seed=1, cache=False)
+    assert lg.mode_weight_error is None and "mode_weight_error" not in lg.to_record()["summary"]

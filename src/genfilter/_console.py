@@ -1,6 +1,7 @@
 """Terminal output of the ``genfilter`` command: progress bars and tables (rich)."""
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -62,8 +63,9 @@ def table(rows: list[dict[str, Any]], title: str) -> None:
     t = Table(title=title)
     extra = any("analysis_ratio" in r for r in rows)
     paper = any("paper_ratio" in r for r in rows)
+    modes = any(_fmt_finite(r.get("mode_weight_error"), ".3f") for r in rows)
     cols = ("filter", "aa-SW2", "floor", "error/floor") + (("paper e/f",) if paper else ()) + (
-        ("analysis-only e/f",) if extra else ()) + ("online s/step", "spin-up s")
+        ("analysis-only e/f",) if extra else ()) + (("mode-weight err",) if modes else ()) + ("online s/step", "spin-up s")
     for col in cols:
         t.add_column(col, justify="left" if col == "filter" else "right")
     for r in rows:
@@ -71,10 +73,16 @@ def table(rows: list[dict[str, Any]], title: str) -> None:
             t.add_row(r["filter"], "failed", *[""] * (len(cols) - 3), str(r.get("reason", ""))[:70])
             continue
         mid = ((f"{r['paper_ratio']:.2f}",) if paper else ()) + (
-            (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ())
+            (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ()) + (
+            (_fmt_finite(r.get("mode_weight_error"), ".3f"),) if modes else ())
         t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
                   f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
-    Console(stderr=False).print(t)
+    Console(stderr=False, width=None if sys.stdout.isatty() else 160).print(t)   # a file or pipe gets every column
+
+
+def _fmt_finite(v: Any, spec: str) -> str:
+    """``v`` formatted, or "" where it is missing or not finite (a model without modes)."""
+    return f"{v:{spec}}" if isinstance(v, (int, float)) and math.isfinite(v) else ""
 
 
 def plain_table(rows: list[dict[str, Any]], title: str) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 from ._validate import as_rows, check_array
 
 __all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "analysis_crossings",
-           "truth_switching"]
+           "truth_switching", "mode_weight_error"]
 
 
 def _as_2d(a, what):
@@ -157,6 +157,23 @@ def analysis_crossings(forecast, analysis, coords) -> float:
         later = a[np.argsort(f[:, k], kind="stable"), k]
         total += float(np.mean(later[:-1] > later[1:]))
     return total / len(ks)
+
+
+def mode_weight_error(x, ref, coords) -> float:
+    """Mean over ``coords`` of |share of the particles with ``x_k >= 0`` − the reference's share|.
+
+    ``x``: (N, n) analysis; ``ref``: (M, n) reference sample or quantile grid (the share is the
+    fraction of its rows at or above zero, so a quantile grid at midpoints gives its CDF). It
+    measures how well an ensemble weighs the two modes of each coordinate, which aa-SW2 mixes with
+    the modes' shapes: a filter that keeps both modes but at the wrong weights scores 0.5 at worst
+    (all particles in one mode of an even posterior), one that weighs them right scores 0 up to the
+    sampling noise of N particles, about 0.4 / √N for an even split.
+    """
+    a, r = _as_2d(x, "x"), _as_2d(ref, "ref")
+    if a.shape[1] != r.shape[1]:
+        raise ValueError(f"x has {a.shape[1]} coordinates, ref has {r.shape[1]}")
+    ks = _coords(coords, a.shape[1], "mode_weight_error")
+    return float(np.mean(np.abs(np.mean(a[:, ks] >= 0, axis=0) - np.mean(r[:, ks] >= 0, axis=0))))
 
 
 def truth_switching(truth, coords) -> np.ndarray:

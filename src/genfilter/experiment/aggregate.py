@@ -12,7 +12,7 @@ import numpy as np
 __all__ = ["mean_sem", "aggregate", "write_csv", "markdown_table"]
 
 FIGURES = ("error", "floor", "ratio", "paper_ratio", "online_seconds", "spinup_seconds", "rmse",
-           "switching", "crossings", "truth_switching")
+           "switching", "crossings", "truth_switching", "mode_weight_error")
 
 
 def mean_sem(values: Iterable[float]) -> tuple[float, float | None]:

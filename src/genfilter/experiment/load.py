@@ -11,7 +11,7 @@ from .store import ResultStore
 __all__ = ["load"]
 
 STEP_ARRAYS = ("error", "floor", "seconds", "rmse", "spread", "paper_error", "paper_floor", "switching_steps",
-               "crossings_steps")
+               "crossings_steps", "mode_weight_error")
 
 
 def load(folder: str | os.PathLike, *, status: str | None = None, arrays: bool = True):

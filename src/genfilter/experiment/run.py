@@ -20,7 +20,7 @@ import numpy as np
 from .._validate import check_array, check_int, first_partial_row
 from ..errors import DivergenceError
 from ..filters.base import Filter
-from ..metrics import aa_sw2, analysis_crossings, rmse, spread
+from ..metrics import aa_sw2, analysis_crossings, mode_weight_error, rmse, spread
 from ..models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
                            model_output)
 
@@ -241,6 +241,7 @@ class RunResult:
     paper_error: np.ndarray | None = None   # (n_steps,) the paper code's protocol (see paper_protocol)
     paper_floor: np.ndarray | None = None
     crossings: np.ndarray | None = None      # (n_steps,) metrics.analysis_crossings, where the model has modes
+    mode_weight_error: np.ndarray | None = None  # (n_steps,) metrics.mode_weight_error, modes and a reference
 
     @property
     def spinup_seconds(self) -> float:
@@ -261,6 +262,8 @@ class RunResult:
         if self.paper_error is not None:
             out.update(paper_error=float(np.mean(self.paper_error)), paper_floor=float(np.mean(self.paper_floor)),
                        paper_ratio=float(np.mean(self.paper_error) / np.mean(self.paper_floor)))
+        if self.mode_weight_error is not None:
+            out["mode_weight_error"] = float(np.mean(self.mode_weight_error))
         return out
 
     def to_record(self) -> dict[str, Any]:
@@ -270,7 +273,7 @@ class RunResult:
         rec = {k: summ[k] for k in ("filter", "model", "n_particles", "seed", "n_steps")}
         rec["summary"] = {k: v for k, v in summ.items() if k not in rec}
         for k in ("error", "floor", "seconds", "rmse", "spread", "truth", "observations", "paper_error",
-                  "paper_floor", "crossings"):
+                  "paper_floor", "crossings", "mode_weight_error"):
             v = getattr(self, k)
             if v is not None:
                 rec[k] = np.asarray(v).tolist()
@@ -327,6 +330,7 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     bound = getattr(flt.params, "divergence", 10.0)
     coords = getattr(model, "mode_coordinates", None)
     crossings = np.full(n_steps, np.nan) if coords else None
+    weights_err = np.full(n_steps, np.nan) if coords and scored else None
 
     def score(t, xa, xf):
         sp[t] = spread(xa)
@@ -334,6 +338,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
             crossings[t] = analysis_crossings(xf, xa, coords)
         if scored:
             err[t] = aa_sw2(xa, reference.quantiles[t])
+            if weights_err is not None:
+                weights_err[t] = mode_weight_error(xa, reference.quantiles[t], coords)
             scale = float(np.mean(np.sqrt(np.maximum(np.diagonal(reference.covs[t]), 0.0))))
             if bound > 0 and err[t] > bound * scale > 0:
                 raise DivergenceError(
@@ -361,7 +367,7 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                            "prior": prior, "steps": res.info,
                            "reference": None if not reference else
                            {"method": reference.method, "size": reference.size}},
-                     crossings=crossings)
+                     crossings=crossings, mode_weight_error=weights_err)
 
 
 def available_memory() -> float:
