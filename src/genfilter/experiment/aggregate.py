@@ -58,14 +58,17 @@ def _fmt(v, sem=None, digits: int = 3) -> str:
 
 
 def markdown_table(rows: Sequence[dict], x_name: str, *, columns: Sequence[str] = ("error", "floor", "ratio",
-                   "paper_ratio", "online_seconds")) -> str:
+                   "paper_ratio", "online_seconds", "mode_weight_error")) -> str:
     """A Markdown table: one row per filter, one column per x value, cells "aa-SW2 ± s.e." with the
-    floor as the last row; below it, one small table per extra figure in ``columns``."""
+    floor as the last row; below it, one small table per extra figure in ``columns`` (a figure no
+    row has, such as the mode-weight error of a model without modes, is left out)."""
     xs = sorted({r[x_name] for r in rows}, key=_sortable)
     names = list(dict.fromkeys(r["filter"] for r in rows))
     cell = {(r["filter"], r[x_name]): r for r in rows}
     out = []
     for key in columns:
+        if not any(isinstance(r.get(key), (int, float)) and math.isfinite(r[key]) for r in rows):
+            continue
         out.append(f"**{key}** (mean ± standard error over seeds)\n")
         out.append("| filter | " + " | ".join(f"{x_name} = {x}" for x in xs) + " |")
         out.append("|---|" + "---|" * len(xs))
