@@ -250,6 +250,14 @@ def test_error_figures_still_draw(results, tmp_path):
         png = plots.records_error_over_time(records, tmp_path / "rec.pdf")
     assert png == tmp_path / "rec.png"
     _files_ok(png)
+    # with mode-weight errors in the records, a second panel: one line per filter and the noise level dashed
+    weighted = [dict(r, mode_weight_error=[0.02, 0.05, 0.04][:len(r["error"])]) for r in records]
+    png, fig = plots.records_error_over_time(weighted, tmp_path / "modes.png", return_figure=True)
+    _files_ok(png)
+    assert len(fig.axes) == 2
+    assert len([line for line in fig.axes[1].get_lines() if str(line.get_gid()).startswith("modes:")]) == 2
+    (noise,) = _gid(fig.axes[1], "noise")
+    assert noise.get_linestyle() == "--" and np.allclose(noise.get_ydata(), 0.4 / np.sqrt(N))
     twice = records + [dict(r, error=[e * 1.1 for e in r["error"]]) for r in records]
     png, fig = plots.records_error_plot(twice, tmp_path / "sub" / "recs.png", return_figure=True)
     _files_ok(png)

@@ -418,9 +418,14 @@ def error_over_time(results: Mapping[str, "RunResult"], path: str | Path, title:
 
 def records_error_over_time(records: Sequence[dict], path: str | Path, title: str | None = None, *,
                             return_figure: bool = False):
-    """aa-SW2 per analysis step of stored records (one line per filter), floor dashed (log scale)."""
-    fig = _figure(figsize=(6.4, 3.6))
-    ax = fig.subplots()
+    """aa-SW2 per analysis step of stored records (one line per filter), floor dashed (log scale); where
+    the records have a mode-weight error (a model with modes), a second panel draws it per step beside
+    the sampling noise of N particles' shares, 0.4 / √N (dashed)."""
+    modes = [r for r in records if r.get("mode_weight_error") is not None]
+    fig = _figure(figsize=(11.0, 3.6) if modes else (6.4, 3.6))
+    ax, *rest = np.atleast_1d(fig.subplots(1, 2 if modes else 1))
+    if modes:
+        _mode_weight_axes(rest[0], modes)
     for r in records:
         err = np.asarray(r["error"], dtype=float)
         ax.plot(np.arange(1, len(err) + 1), err, marker="o", ms=3, lw=1.2, label=r["filter"],
@@ -429,6 +434,19 @@ def records_error_over_time(records: Sequence[dict], path: str | Path, title: st
     ax.plot(np.arange(1, len(floor) + 1), floor, "k--", lw=1.0, label="sampling floor", gid="floor")
     _error_axes(ax, title or f"{records[0].get('model', '')}, N = {records[0]['n_particles']}")
     return _save(fig, path, return_figure)
+
+
+def _mode_weight_axes(ax, records: Sequence[dict]) -> None:
+    for r in records:
+        mw = np.asarray(r["mode_weight_error"], dtype=float)
+        ax.plot(np.arange(1, len(mw) + 1), mw, marker="o", ms=3, lw=1.2, label=r["filter"],
+                color=filter_color(r["filter"]), gid=f"modes:{r['filter']}")
+    noise = 0.4 / np.sqrt(float(records[0]["n_particles"]))
+    ax.axhline(noise, color="k", ls="--", lw=1.0, label="sampling noise, 0.4/√N", gid="noise")
+    ax.set_xlabel("analysis step")
+    ax.set_ylabel("mode-weight error")
+    ax.set_title("share of each mode against the reference's", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
 
 
 def records_error_plot(records: Sequence[dict], path: str | Path, *, return_figure: bool = False):
