@@ -169,3 +169,25 @@ def test_cli_sweep_and_reproduce_dry_run(tmp_path, capsys):
     assert main(["reproduce", "--dry-run"]) == 0
     text = capsys.readouterr().out
     assert "profile quick:" in text and "profile paper: 3200 runs" in text
+
+
+def test_mode_weight_claim_judges_the_two_lowest_mode_weight_errors():
+    """The Lorenz-63 claim "OTF and KRF resolve both modes most consistently" is judged on the
+    mode-weight error at the smallest N: both among the two lowest -> supported, one -> partly. It
+    would catch the ranking reversed (largest first), the claim judged on aa-SW2, or a claim made
+    from records that have no mode-weight error."""
+    from genfilter.experiment.reproduce import check_claims
+
+    def rows(weights):
+        return {"l63-particles": [{"filter": f, "n_particles": 100, "seeds": 5, "error": 3.0, "error_sem": 0.1,
+                                   "switching": math.nan, **({"mode_weight_error": w} if w is not None else {})}
+                                  for f, w in weights.items()]}
+
+    def verdict(weights):
+        hits = [c for c in check_claims(rows(weights)) if "resolve both modes" in c[0]]
+        return hits[0][1] if hits else None
+
+    assert verdict({"otf": 0.03, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "partly"
+    assert verdict({"otf": 0.03, "krf": 0.02, "fmf": 0.08, "sif-ode": 0.06}) == "supported"
+    assert verdict({"otf": 0.20, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "not supported"
+    assert verdict({"otf": None, "krf": None, "fmf": None}) is None

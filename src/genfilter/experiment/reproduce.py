@@ -265,12 +265,15 @@ def _switching(aggregates, fig_dir, tab_dir, profile):
         label = f"{name} at N = {n}"
         lines.append(f"**{label}**: fraction of particles (x mode coordinates) changing sign between consecutive "
                      "analyses, and fraction of neighbouring particle paths crossing; the truth's own switching "
-                     "beside them.\n")
-        lines.append("| filter | mode switches / step | analysis crossings / step | truth switches / step |")
-        lines.append("|---|---|---|---|")
+                     "beside them; the mode-weight error (each mode's share against the reference's; sampling "
+                     f"noise 0.4/√N = {0.4 / math.sqrt(n):.3f}).\n")
+        lines.append("| filter | mode switches / step | analysis crossings / step | truth switches / step | "
+                     "mode-weight error |")
+        lines.append("|---|---|---|---|---|")
         for r in rows:
             lines.append(f"| {r['filter']} | {_pm(r['switching'], r['switching_sem'])} | "
-                         f"{_pm(r['crossings'], r['crossings_sem'])} | {_pm(r['truth_switching'], None)} |")
+                         f"{_pm(r['crossings'], r['crossings_sem'])} | {_pm(r['truth_switching'], None)} | "
+                         f"{_pm(r.get('mode_weight_error'), r.get('mode_weight_error_sem'))} |")
         lines.append("")
         fig_rows = [{"filter": r["filter"], "switching": r["switching"], "switching_sem": r["switching_sem"],
                      "crossings": r["crossings"], "crossings_sem": r["crossings_sem"],
@@ -356,6 +359,17 @@ def check_claims(aggregates: dict[str, list[dict]]) -> list[tuple[str, str, str]
         out.append((f"On Lorenz-63 OTF and KRF reach the lowest error at small N (N = {n0})",
                     "supported" if set(ranked[:3]) >= {"otf", "krf"} else "not supported",
                     "ranking: " + " < ".join(ranked)))
+        weighed = sorted((f for f in LEARNED if (f, n0) in l63 and math.isfinite(l63[(f, n0)].get("mode_weight_error",
+                                                                                                   math.nan))),
+                         key=lambda f: l63[(f, n0)]["mode_weight_error"])
+        if weighed:
+            both = sum(f in weighed[:2] for f in ("otf", "krf"))
+            out.append((f"On Lorenz-63 OTF and KRF resolve both modes most consistently at small N (N = {n0}; "
+                        "the two lowest mode-weight errors of the generative filters)",
+                        "supported" if both == 2 else "partly" if both == 1 else "not supported",
+                        "mode-weight error: " + " < ".join(f"{f} {l63[(f, n0)]['mode_weight_error']:.3f}"
+                                                           for f in weighed)
+                        + f"; sampling noise {0.4 / math.sqrt(n0):.3f}"))
     l63_ns = sorted({r["n_particles"] for r in aggregates.get("l63-particles", [])})
     n_sw = 1000 if 1000 in l63_ns else (l63_ns[-1] if l63_ns else None)
     sw = {r["filter"]: r for r in aggregates.get("l63-particles", []) if r["seeds"] and r.get("n_particles") == n_sw}
