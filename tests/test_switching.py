@@ -205,3 +205,14 @@ def test_runs_record_the_mode_weight_error_where_the_model_has_modes():
     lg = gf.run(gf.models.make("linear-gaussian", dim=2), gf.filters.make("enkf"), n_particles=100, n_steps=2,
                 seed=1, cache=False)
     assert lg.mode_weight_error is None and "mode_weight_error" not in lg.to_record()["summary"]
+
+
+def test_mode_weight_noise_is_the_mean_share_error_of_an_even_split():
+    """0.4 / sqrt(N) against the exact E|p - 1/2| of N fair coins (binomial sum): within 2 % at
+    N = 100 and 1000 (catches a wrong constant or sqrt(N) replaced by N)."""
+    from math import comb
+    from genfilter.metrics import mode_weight_noise
+
+    for n in (100, 1000):
+        exact = sum(comb(n, k) * abs(k / n - 0.5) for k in range(n + 1)) / 2 ** n
+        assert mode_weight_noise(n) == pytest.approx(exact, rel=0.02)

@@ -10,7 +10,7 @@ import numpy as np
 from ._validate import as_rows, check_array
 
 __all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "analysis_crossings",
-           "truth_switching", "mode_weight_error"]
+           "truth_switching", "mode_weight_error", "mode_weight_noise"]
 
 
 def _as_2d(a, what):
@@ -174,6 +174,12 @@ def mode_weight_error(x, ref, coords) -> float:
         raise ValueError(f"x has {a.shape[1]} coordinates, ref has {r.shape[1]}")
     ks = _coords(coords, a.shape[1], "mode_weight_error")
     return float(np.mean(np.abs(np.mean(a[:, ks] >= 0, axis=0) - np.mean(r[:, ks] >= 0, axis=0))))
+
+
+def mode_weight_noise(n_particles: int) -> float:
+    """The mode-weight error that sampling alone gives N particles of an even two-mode law:
+    E|p̂ − ½| = ½ √(2/π) / √N ≈ 0.4 / √N (0.013 at N = 10³), the level a right filter sits at."""
+    return 0.4 / float(np.sqrt(n_particles))
 
 
 def truth_switching(truth, coords) -> np.ndarray:

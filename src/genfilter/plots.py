@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from .metrics import mode_weight_noise
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -441,7 +443,7 @@ def _mode_weight_axes(ax, records: Sequence[dict]) -> None:
         mw = np.asarray(r["mode_weight_error"], dtype=float)
         ax.plot(np.arange(1, len(mw) + 1), mw, marker="o", ms=3, lw=1.2, label=r["filter"],
                 color=filter_color(r["filter"]), gid=f"modes:{r['filter']}")
-    noise = 0.4 / np.sqrt(float(records[0]["n_particles"]))
+    noise = mode_weight_noise(records[0]["n_particles"])
     ax.axhline(noise, color="k", ls="--", lw=1.0, label="sampling noise, 0.4/√N", gid="noise")
     ax.set_xlabel("analysis step")
     ax.set_ylabel("mode-weight error")

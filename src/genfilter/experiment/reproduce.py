@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..metrics import mode_weight_noise
 from .aggregate import aggregate, markdown_table, write_csv
 from .driver import run_specs
 from .store import ResultStore
@@ -266,7 +267,7 @@ def _switching(aggregates, fig_dir, tab_dir, profile):
         lines.append(f"**{label}**: fraction of particles (x mode coordinates) changing sign between consecutive "
                      "analyses, and fraction of neighbouring particle paths crossing; the truth's own switching "
                      "beside them; the mode-weight error (each mode's share against the reference's; sampling "
-                     f"noise 0.4/√N = {0.4 / math.sqrt(n):.3f}).\n")
+                     f"noise 0.4/√N = {mode_weight_noise(n):.3f}).\n")
         lines.append("| filter | mode switches / step | analysis crossings / step | truth switches / step | "
                      "mode-weight error |")
         lines.append("|---|---|---|---|---|")
@@ -369,7 +370,7 @@ def check_claims(aggregates: dict[str, list[dict]]) -> list[tuple[str, str, str]
                         "supported" if both == 2 else "partly" if both == 1 else "not supported",
                         "mode-weight error: " + " < ".join(f"{f} {l63[(f, n0)]['mode_weight_error']:.3f}"
                                                            for f in weighed)
-                        + f"; sampling noise {0.4 / math.sqrt(n0):.3f}"))
+                        + f"; sampling noise {mode_weight_noise(n0):.3f}"))
     l63_ns = sorted({r["n_particles"] for r in aggregates.get("l63-particles", [])})
     n_sw = 1000 if 1000 in l63_ns else (l63_ns[-1] if l63_ns else None)
     sw = {r["filter"]: r for r in aggregates.get("l63-particles", []) if r["seeds"] and r.get("n_particles") == n_sw}
