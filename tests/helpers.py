@@ -51,3 +51,16 @@ def kalman_run(flt, model, n: int, steps: int, seed: int = 0):
 
 def small_linear_model(dim: int = 2, obs_dim: int = 1):
     return gf.models.make("linear-gaussian", dim=dim, obs_dim=obs_dim)
+
+
+def decorrelated_cycle_ratio(name: str, *, dim: int, seed: int, n: int = 2000, steps: int = 10) -> float:
+    """Issue 12's linear-Gaussian cycle (m = dim / 2) with filter ``name`` at its defaults and ``seed``:
+    checks that every step transported decorrelated pairs and returns the mean aa-SW2 over the mean
+    Kalman floor (the bench's error/floor)."""
+    from genfilter.experiment.run import run
+
+    model = gf.models.make("linear-gaussian", dim=dim, obs_dim=dim // 2)
+    r = run(model, gf.filters.make(name, seed=seed), n, steps, seed=seed, keep_particles=False)
+    assert all(step["decorrelated"] for step in r.info["steps"])
+    print(f"{name} decorrelated linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
+    return float(np.mean(r.error) / np.mean(r.floor))

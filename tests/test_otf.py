@@ -13,7 +13,7 @@ import genfilter as gf
 from genfilter.errors import NonFiniteError
 from genfilter.problems import BimodalProblem, GaussianProblem
 
-from helpers import kalman_run, small_linear_model, static_error
+from helpers import decorrelated_cycle_ratio, kalman_run, small_linear_model, static_error
 
 # reduced budgets for CI; the exact method. These tests check the learned Brenier map itself, so they
 # keep x as its input (under decorrelate="auto" a Gaussian problem would transport u = x − K y instead)
@@ -284,11 +284,5 @@ def test_default_linear_gaussian_cycle_meets_issue_12s_target():
     (the map has only the identity to learn); the error must be within 2.0× the Kalman floor (issue
     12's target; measured 1.59 on this seed, 1.81 over seeds 0-2, against 3.65 without it). Catches the
     Gaussianity test failing on a Gaussian ensemble, or the decision lost after the first step."""
-    from genfilter.experiment.run import run
-
-    model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
-    r = run(model, gf.filters.make("otf", seed=0), 2000, 10, seed=0, keep_particles=False)
-    assert all(step["decorrelated"] for step in r.info["steps"])
-    ratio = float(np.mean(r.error) / np.mean(r.floor))
-    print("otf decorrelated linear-gaussian per-step error/floor", (r.error / r.floor).round(2))
+    ratio = decorrelated_cycle_ratio("otf", dim=6, seed=0)
     assert ratio < 2.0, ratio

@@ -14,7 +14,7 @@ from genfilter import problems
 from genfilter.filters.sbf import SBFParams, SchrodingerBridge
 from genfilter.nn import OptimConfig, TimeEmbedding
 
-from helpers import kalman_run, small_linear_model, static_error
+from helpers import decorrelated_cycle_ratio, kalman_run, small_linear_model, static_error
 
 # small, fast settings shared by the 1-D tests (the defaults are sized for the n = 10 benchmark)
 # decorrelate=False: these tests check the bridge itself (under "auto" a Gaussian problem would be
@@ -240,3 +240,39 @@ def test_backward_chain_is_kept_inside_the_forward_chains_box(confine):
     inside = ((xs[:-1] >= lo[:-1, None]) & (xs[:-1] <= hi[:-1, None])).all()
     assert bool(inside) == confine
     assert (float(xs[0].abs().max()) <= float(x0.abs().max())) == confine
+
+
+def test_decorrelated_bridge_uses_the_smaller_reference_diffusion():
+    """Where the filter transports decorrelated pairs u = x − K y (``decorrelate`` true, or "auto" on
+    pairs that look Gaussian) and ``g`` is not given, the bridge runs at ``DECORRELATED_G``; on raw
+    pairs, or with ``g`` given, at ``g``; every step's ``info`` says which. Catches the rule applied to
+    non-Gaussian pairs (it would change the quadratic and Lorenz-63 runs), an explicit ``g`` overridden,
+    or a later step's warm-started bridge switching its diffusion."""
+    from genfilter.filters.sbf import DECORRELATED_G
+
+    rng = np.random.default_rng(0)
+    model = gf.models.make("linear-gaussian", dim=4, obs_dim=2)
+    x = model.sample_initial(400, rng)
+    y = model.observe(x, rng)
+    xq = rng.standard_normal((400, 2))
+    yq = xq ** 2 + 0.2 * rng.standard_normal((400, 2))   # even in x: far from jointly Gaussian
+    tiny = dict(width=16, spinup_iters=3, online_iters=2, spinup_stages=1)
+    cases = [({"decorrelate": True}, x, y, DECORRELATED_G), ({"decorrelate": "auto"}, x, y, DECORRELATED_G),
+             ({"decorrelate": False}, x, y, 1.0), ({"decorrelate": True, "g": 0.7}, x, y, 0.7),
+             ({"decorrelate": "auto"}, xq, yq, 1.0)]
+    for kw, xs, ys, g in cases:
+        flt = gf.filters.make("sbf", seed=0, **tiny, **kw)
+        for _ in range(2):
+            flt.assimilate(xs, ys, ys[0])
+            assert flt.bridge.g == g and flt.info["g"] == g, (kw, flt.bridge.g, flt.info.get("g"))
+    assert DECORRELATED_G < 1.0 == gf.filters.make("sbf").params.g
+
+
+def test_default_linear_gaussian_cycle_meets_issue_12s_target():
+    """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps, seed 1, the defaults: the first pairs look
+    jointly Gaussian, so SBF bridges u = x − K y (independent of y: both ends of the bridge share one
+    law) at its smaller reference diffusion. The mean aa-SW2 must be within 2.5× the mean Kalman
+    floor (issue 12's target; measured 1.75 on this seed, against 2.61 at the written g = 1). Catches
+    the decorrelated bridge running at the written diffusion, or the decision lost after step 1."""
+    ratio = decorrelated_cycle_ratio("sbf", dim=6, seed=1)
+    assert ratio < 2.5, ratio

@@ -33,6 +33,9 @@ x > 0 0.47 → 0.70 over steps 1-7 against the reference's 0.50, mean aa-SW2 4.3
 seeds 0-4: 3.91 → 2.52). The price is a wider Gaussian posterior: the smoothed joint's
 correlation is (1−h²)ρ.
 
+Decorrelated pairs (``decorrelate``, :class:`genfilter.filters.learned.LearnedFilter`): the bridge
+of ``u = x − K y`` runs at the weaker diffusion ``DECORRELATED_G`` unless ``g`` is given (below).
+
 Divergence: exact for ``dim_x <= exact_div_max_dim`` and Hutchinson (Rademacher probes) above,
 both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (closed-form forward-mode
 tangents), so the parameter gradient needs only first-order autograd.
@@ -49,7 +52,15 @@ from ..nn import EMA, ConditionalNet, OptimConfig, derangement, fit as fit_modul
 from ..params import int_range, like, log_range, param
 from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TimeParams, TrainingParams
 
-__all__ = ["SBF", "SBFParams", "SchrodingerBridge"]
+__all__ = ["SBF", "SBFParams", "SchrodingerBridge", "DECORRELATED_G"]
+
+# The reference diffusion of a bridge between decorrelated pairs u = x − K y (``decorrelate``), where
+# g is not given. Such pairs look jointly Gaussian, so u is nearly independent of y and the bridge's
+# two ends (the posterior of u and its prior) share one law: the exact bridge then barely moves a
+# particle, and the reference noise is what the learned drifts must undo. Linear-Gaussian n = 4 / 6 / 8,
+# N = 2000, 10 steps, seeds 0-5, error/floor: 1.92 / 2.04 / 2.16 against 2.24 / 2.72 / 3.24 at g = 1
+# (g = 0.5 on seeds 0-2: 1.90 / 2.20 / 2.08). Raw pairs keep g: on the quadratic model g = 0.5 lost.
+DECORRELATED_G = 0.3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -73,7 +84,8 @@ class SBFParams(NetParams, TimeParams, TrainingParams):
     # bridge
     affine: bool = param(False, doc="an affine path in both policies (zero at start), the form of the "
                                     "Gaussian bridge's drifts")
-    g: float = param(1.0, lo=1e-3, hi=100.0, doc="reference diffusion g (standardised units per unit tau)")
+    g: float = param(1.0, lo=1e-3, hi=100.0, doc="reference diffusion g (standardised units per unit tau); "
+                                                 "not given, a bridge of decorrelated pairs runs at DECORRELATED_G")
     steps: int = param(20, lo=1, hi=1000, doc="Euler-Maruyama steps K on tau in [0, 1]")
     grid_power: float = param(1.5, lo=1.0, hi=4.0, doc="time grid tau_j = (j/K)^power (1 = uniform)")
     max_trajectories: int = param(4096, lo=2, hi=10**7,
@@ -97,11 +109,12 @@ class SchrodingerBridge:
     boundaries). Tensors live on ``device``; all randomness comes from ``gen``.
     """
 
-    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator) -> None:
+    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator,
+                 g: float | None = None) -> None:
         self.p, self.device, self.gen = p, device, gen
         self.batch = p.batch_size   # trajectories per gradient step; SBF.fit sets it per regime
         self.dim_x, self.dim_y = dim_x, dim_y
-        self.K, self.g = p.steps, p.g
+        self.K, self.g = p.steps, p.g if g is None else g
 
         def policy() -> ConditionalNet:
             return ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
@@ -268,7 +281,9 @@ class SBF(LearnedFilter):
                     "stage2": {**ONLINE_SPACE, "online_batch_size": int_range(16, 128, log=True)}}
 
     def build(self, dim_x: int, dim_y: int) -> None:
-        self.bridge = SchrodingerBridge(dim_x, dim_y, self.params, device=self.device, gen=self.gen)
+        p = self.params
+        g = DECORRELATED_G if self.decorrelated and "g" not in self.explicit else p.g
+        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen, g=g)
 
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p, br = self.params, self.bridge
@@ -292,7 +307,7 @@ class SBF(LearnedFilter):
                 last_f = br.train_forward(xi, yi, iters, cfg, where=self.where(), step=self.step)
             i = torch.randperm(n, generator=self.gen, device=self.device)[:m]  # tau = 0 pairs
             last_b = br.train_backward(xs[i], ys[i], iters, cfg, where=self.where(), step=self.step)
-        return {"stages": stages, "loss_backward": last_b[-1] if last_b else None,
+        return {"stages": stages, "g": br.g, "loss_backward": last_b[-1] if last_b else None,
                 "loss_forward": last_f[-1] if last_f else None}
 
     def transport(self, x: torch.Tensor, y: torch.Tensor, y_obs: torch.Tensor) -> torch.Tensor:
