@@ -109,12 +109,11 @@ class SchrodingerBridge:
     boundaries). Tensors live on ``device``; all randomness comes from ``gen``.
     """
 
-    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator,
-                 g: float | None = None) -> None:
+    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator) -> None:
         self.p, self.device, self.gen = p, device, gen
         self.batch = p.batch_size   # trajectories per gradient step; SBF.fit sets it per regime
         self.dim_x, self.dim_y = dim_x, dim_y
-        self.K, self.g = p.steps, p.g if g is None else g
+        self.K, self.g = p.steps, p.g
 
         def policy() -> ConditionalNet:
             return ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
@@ -282,8 +281,9 @@ class SBF(LearnedFilter):
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        g = DECORRELATED_G if self.decorrelated and "g" not in self.explicit else p.g
-        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen, g=g)
+        if self.decorrelated and "g" not in self.explicit:
+            p = p.replace(g=DECORRELATED_G)
+        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen)
 
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p, br = self.params, self.bridge
