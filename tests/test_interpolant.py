@@ -188,6 +188,46 @@ def test_linear_gaussian_multistep_near_kalman(name):
     assert max(r[2].max() for r in runs) < 0.15, [r[2] for r in runs]
 
 
+def test_per_coordinate_field_linear_gaussian_multistep_near_kalman():
+    """The per-coordinate field (one network row per state coordinate, picked by a one-hot; the size
+    rule's choice where pairs are few for many inputs) on the multistep Kalman test above, with its
+    bounds. Catches rows that do not know their coordinate (a lost one-hot gives every coordinate the
+    same velocity: 20-30x the floor) or a field that cannot couple coordinates (each row sees the whole state)."""
+    model = small_linear_model(dim=3, obs_dim=2)
+    runs = [kalman_run(make("fmf", seed=s, online_iters=64, field="per-coordinate"), model, n=1500, steps=8, seed=s)
+            for s in (3, 4)]
+    errors, floors = np.array([r[0] for r in runs]), np.array([r[1] for r in runs])
+    assert errors.mean() < 2.5 * floors.mean(), (errors, floors)
+    assert max(r[2].max() for r in runs) < 0.15, [r[2] for r in runs]
+
+
+def test_per_coordinate_sde_uses_its_denoiser_row():
+    """SIF-SDE with the per-coordinate field: the SDE drift reads η from the second output of each
+    row; on the static Gaussian of the moments test its posterior keeps the bounds there. Catches η
+    taken from the velocity's output (the drift then shrinks or widens the posterior)."""
+    prob = problems.GaussianProblem(gamma=0.5, y_obs=1.0)
+    xa = static_analysis(make("sif-sde", smoothing=0.1, field="per-coordinate"), prob, 2000, seed=1)
+    mean, var = prob.posterior_moments()
+    assert abs(xa.mean() - mean) < 0.04, xa.mean()
+    assert abs(xa.var() / var - 1) < 0.10, xa.var() / var
+
+
+@pytest.mark.benchmark
+def test_per_coordinate_fields_beat_the_enkf_where_pairs_are_few():
+    """Issue 14's N = 10^3 target at its size: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
+    FMF at its defaults (the size rule's per-coordinate field at width 128) at most 0.8x the EnKF's mean
+    aa-SW2 (measured 0.563 against 0.936; the shared field gave 1.017, above the EnKF). Catches a rule that
+    stops choosing the per-coordinate field there, or a field that loses what it gained (about 6 minutes)."""
+    from genfilter.experiment.run import run
+
+    model = gf.models.make("quadratic", dim=30)
+    fmf = gf.filters.make("fmf", seed=0)
+    errors = {name: float(np.mean(run(model, flt, n_particles=1000, n_steps=20, seed=0).error))
+              for name, flt in (("fmf", fmf), ("enkf", gf.filters.make("enkf", seed=0)))}
+    assert fmf.params.field == "per-coordinate"
+    assert errors["fmf"] < 0.8 * errors["enkf"], errors
+
+
 def test_sif_with_vanishing_noise_matches_fmf():
     """SIF-ODE with ε = 1e-4 is FMF up to O(ε): same seed and data must give nearly the same
     particles (mean |Δx| below 1.5 % of the posterior std; measured 0.5 %), while ε = 1 moves them

@@ -16,6 +16,7 @@ from genfilter.experiment.spec import RunSpec
 from genfilter.filters.learned import pairs_per_input, sized_settings
 
 LEARNED = ("fmf", "sif-ode", "sif-sde", "otf", "krf", "sbf")
+INTERPOLANTS = ("fmf", "sif-ode", "sif-sde")
 
 
 @pytest.mark.parametrize("name", LEARNED)
@@ -31,7 +32,9 @@ def test_fewer_pairs_per_input_never_longer_or_wider(name):
     iters = [p.spinup_iters for p in sizes]
     widths = [p.width for p in sizes]
     assert iters == sorted(iters) and widths == sorted(widths)
-    by_dim = [gf.filters.make(name).configure(n, n // 2, 1000) for n in (2, 10, 30, 60)]
+    # the interpolants' per-coordinate field (next tests) has its own width rule: here the shared one
+    shared = {"field": "shared"} if name in INTERPOLANTS else {}
+    by_dim = [gf.filters.make(name, **shared).configure(n, n // 2, 1000) for n in (2, 10, 30, 60)]
     assert [p.width for p in by_dim] == sorted((p.width for p in by_dim), reverse=True)
     written = gf.filters.make(name).nominal.width
     assert by_dim[-1].width == written                    # never narrower than written (n = 30 test)
@@ -39,6 +42,42 @@ def test_fewer_pairs_per_input_never_longer_or_wider(name):
     # at N = 10^4 a larger problem keeps the capacity that N pays for: the pairs per input alone gave
     # n = 30 a width of 92 where 128 took a fifth off FMF's and SIF-ODE's error (quadratic, seed 0)
     assert {gf.filters.make(name).configure(n, n // 2, 10_000).width for n in (10, 30, 60)} == {2 * written}
+
+
+@pytest.mark.parametrize("name", INTERPOLANTS)
+def test_interpolants_use_per_coordinate_fields_where_pairs_are_few_for_many_inputs(name):
+    """Per-coordinate fields where r < 1 and n + m > 15, with width x (n + m) / 15 within [1, 2]x;
+    the shared field elsewhere (the reference size, Lorenz-63 at N = 100, N = 10^4). Catches a rule
+    that switches the architecture at the sizes every shipped figure was measured at, or that a
+    user's field (or width) does not override."""
+    def at(n, N, **kw):
+        return gf.filters.make(name, **kw).configure(n, n // 2, N)
+
+    assert (at(30, 1000).field, at(30, 1000).width) == ("per-coordinate", 128)
+    assert (at(12, 1000).field, at(12, 1000).width) == ("per-coordinate", 77)    # 18 inputs: 64 x 18 / 15
+    assert at(30, 2000).field == "per-coordinate"                                  # r = 2/3
+    for n, N in ((10, 1000), (2, 100), (40, 10_000), (30, 5000)):                  # r >= 1, or 15 inputs or fewer
+        assert at(n, N).field == "shared", (n, N)
+    assert gf.filters.make(name).configure(3, 1, 100).field == "shared"           # Lorenz-63
+    given = at(30, 1000, field="shared")
+    assert (given.field, given.width) == ("shared", 64)         # the shared field's own width at this size
+    assert at(30, 1000, width=80).width == 80
+    assert (at(10, 10_000, field="per-coordinate").width) == 128   # never narrower than the shared rule's
+    assert at(30, 1000, sizing="fixed").field == "shared"
+
+
+def test_a_later_setting_at_its_default_leaves_run_keys_unchanged():
+    """``field`` was added after the committed result stores were made: at "shared" it is not part of
+    the hashed config, so those stores' runs keep their keys; the per-coordinate field is. Catches a
+    new setting that silently orphans every stored run of the interpolants."""
+    shared = RunSpec("quadratic", "fmf", n_particles=1000, seed=0, model_params={"dim": 10}).config()
+    assert "field" not in shared["params"]
+    per = RunSpec("quadratic", "fmf", n_particles=1000, seed=0, model_params={"dim": 30}).config()
+    assert per["params"]["field"] == "per-coordinate"
+    forced = RunSpec("quadratic", "fmf", n_particles=1000, seed=0, model_params={"dim": 30},
+                     filter_params={"field": "shared"})
+    assert "field" not in forced.config()["params"] and forced.key() != RunSpec(
+        "quadratic", "fmf", n_particles=1000, seed=0, model_params={"dim": 30}).key()
 
 
 def test_small_ensembles_train_shorter_but_sbf_keeps_its_stages():

@@ -16,10 +16,14 @@ __all__ = ["Params", "param", "like", "parse_value", "Dim", "log_range", "linear
 
 
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,
-          choices: Sequence[Any] | None = None, doc: str = "") -> Any:
-    """A dataclass field with its validation rule: numeric range ``[lo, hi]`` or ``choices``."""
-    return dataclasses.field(default=default,
-                             metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc})
+          choices: Sequence[Any] | None = None, doc: str = "", keyless_default: bool = False) -> Any:
+    """A dataclass field with its validation rule: numeric range ``[lo, hi]`` or ``choices``.
+
+    ``keyless_default``: a setting added after result stores were made; at its default (the
+    behaviour of before) :meth:`Params.keyed` leaves it out, so the runs of those stores keep their keys.
+    """
+    return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc,
+                                                        "keyless_default": keyless_default})
 
 
 def like(cls: type, name: str, default: Any, *, doc: str | None = None) -> Any:
@@ -27,7 +31,7 @@ def like(cls: type, name: str, default: Any, *, doc: str | None = None) -> Any:
     subclass retunes an inherited hyper-parameter without restating its range."""
     md = {f.name: f for f in dataclasses.fields(cls)}[name].metadata
     return param(default, lo=md.get("lo"), hi=md.get("hi"), choices=md.get("choices"),
-                 doc=md.get("doc", "") if doc is None else doc)
+                 doc=md.get("doc", "") if doc is None else doc, keyless_default=md.get("keyless_default", False))
 
 
 def _allowed(f: dataclasses.Field) -> str:
@@ -100,6 +104,15 @@ class Params:
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def keyed(self) -> dict[str, Any]:
+        """:meth:`as_dict` without the ``keyless_default`` settings that hold their default: what a run's
+        key hashes, so that a setting added later does not change the keys of the runs made before it."""
+        out = self.as_dict()
+        for f in dataclasses.fields(self):
+            if f.metadata.get("keyless_default") and out[f.name] == f.default:
+                del out[f.name]
+        return out
 
     def replace(self, **changes: Any) -> "Params":
         return type(self).from_overrides(changes, base=self)

@@ -64,7 +64,7 @@ class RunSpec:
 
         if model is None or flt is None:
             model, flt = self.build()
-        return {"model": model.config(), "filter": flt.name, "params": flt.params.as_dict(),
+        return {"model": model.config(), "filter": flt.name, "params": flt.params.keyed(),
                 "n_particles": int(self.n_particles),
                 "n_steps": int(self.n_steps if self.n_steps is not None else model.n_steps),
                 "seed": int(self.seed), "prior": self.prior,

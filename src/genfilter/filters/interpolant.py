@@ -41,6 +41,13 @@ field has no interpolant noise to smooth it, needs more: ``ode_tol = 0.003`` (20
 smoothing 0.2 (Lorenz-63, N = 10³, seeds 0-4, mean aa-SW2: 2.96 against 3.93 at 0.01 and 0.1, 4.14 at
 five steps; quadratic n = 10: 0.406 against 0.424; README, Lorenz-63).
 
+**Per-coordinate fields.** Where the pairs are few for many inputs (pairs per input r < 1 and n + m > 15),
+the size rule gives the fields a network that answers for one state coordinate per row, told which by a
+one-hot (``field="per-coordinate"``, :class:`genfilter.nn.CoordinatewiseNet`, as KRF's trunk is), at
+width × (n + m) / 15 within [1, 2]×: quadratic n = 30, N = 10^3 (r = 1/3), where the shared layer's first
+analysis was no better than the EnKF's, FMF over 20 steps went from 1.017 to 0.563 on seed 0 (README,
+*Settings that follow the problem's size*). It costs n rows per particle.
+
 * ``fmf``: ε = 0, λ = 0 (linear interpolant, no denoiser head);
 * ``sif-ode``: ε > 0, λ = 0 (the denoiser head is an auxiliary target for the shared trunk);
 * ``sif-sde``: ε > 0, λ ≥ 0 (default 1).
@@ -57,8 +64,8 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
-                      TrainingParams)
+from .learned import (ONLINE_SPACE, REFERENCE_INPUTS, TRAINING_SPACE, WIDTH_CLIP, HoldoutParams, LearnedFilter,
+                      NetParams, TimeParams, TrainingParams, pairs_per_input)
 
 __all__ = [
     "FMF",
@@ -105,6 +112,10 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
     ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="EMA of weights used for transport (0 = off)")
     smoothing: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
                              "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
+    field: str = param("shared", choices=("shared", "per-coordinate"), keyless_default=True,
+                       doc="the fields' network: 'shared' gives all n coordinates one hidden layer; "
+                           "'per-coordinate' evaluates one network per coordinate, told which by a one-hot "
+                           "(n× the arithmetic; the size rule picks it where pairs are few for many inputs)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -150,16 +161,22 @@ class SIFSDEParams(InterpolantParams):
 class _Fields(nn.Module):
     """One trunk on ``(x, y, emb(τ))`` with a velocity head ``b`` and an optional denoiser head ``η``.
 
-    The trunk and ``b`` head are a :class:`~genfilter.nn.ConditionalNet`; ``η`` is a second zero-
-    initialised linear head of width n on its ``features`` (built after the trunk, so the trunk's
-    initialisation does not depend on whether ``η`` exists).
+    ``field="shared"``: the trunk and ``b`` head are a :class:`~genfilter.nn.ConditionalNet`; ``η`` is a
+    second zero-initialised linear head of width n on its ``features`` (built after the trunk, so the
+    trunk's initialisation does not depend on whether ``η`` exists). ``field="per-coordinate"``: a
+    :class:`~genfilter.nn.CoordinatewiseNet` whose rows give ``(b_k, η_k)`` of one coordinate each.
     """
 
     def __init__(self, dim_x: int, dim_y: int, p: InterpolantParams, denoiser: bool) -> None:
         super().__init__()
+        self.has_eta, self.per_coordinate = denoiser, p.field == "per-coordinate"
+        time = dict(time_dim=p.time_dim, time_scale=p.time_scale, time_max_period=p.time_max_period)
+        if self.per_coordinate:
+            self.body = gnn.CoordinatewiseNet(dim_x, dim_y, 2 if denoiser else 1, width=p.width, depth=p.depth,
+                                              act=p.act, layernorm=p.layernorm, **time)
+            return
         self.body = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
-                                       layernorm=p.layernorm, zero_out=True, time_dim=p.time_dim,
-                                       time_scale=p.time_scale, time_max_period=p.time_max_period)
+                                       layernorm=p.layernorm, zero_out=True, **time)
         self.eta = None
         if denoiser:
             self.eta = nn.Linear(self.body.width, dim_x)
@@ -167,10 +184,36 @@ class _Fields(nn.Module):
             nn.init.zeros_(self.eta.bias)
 
     def forward(self, x, y, tau, need_eta: bool = True):
+        if self.per_coordinate:
+            out = self.body(x, y, tau)
+            return out[..., 0], (out[..., 1] if (need_eta and self.has_eta) else None)
         h = self.body.features(x, y, tau)
         b = self.body.head(h)
         eta = self.eta(h) if (need_eta and self.eta is not None) else None
         return b, eta
+
+
+def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_particles: int, shared_width: int) -> dict:
+    """``field="per-coordinate"`` where the pairs per input r < 1 and there are more inputs than the 15 the
+    defaults were measured at, with :func:`per_coordinate_width`; elsewhere nothing (Lorenz-63 included).
+
+    One shared hidden layer of width 64 must carry n different functions at once; with few pairs per
+    input it cannot be widened without overfitting (quadratic n = 30, N = 10^3: width 256 was worse), and
+    the interpolants' first analysis was no better than the EnKF's. A network that answers for one
+    coordinate per row has the whole layer for each, and widening it then pays: quadratic n = 30,
+    N = 10^3, seed 0, FMF over 20 steps 1.017 shared, 0.774 per coordinate at width 64, 0.563 at 128,
+    0.551 at 256 (EnKF 0.936).
+    """
+    if dim_x < 2 or dim_x + dim_y <= REFERENCE_INPUTS or pairs_per_input(dim_x, dim_y, n_particles) >= 1:
+        return {}
+    return {"field": "per-coordinate", "width": per_coordinate_width(base, dim_x, dim_y, shared_width)}
+
+
+def per_coordinate_width(base: InterpolantParams, dim_x: int, dim_y: int, shared_width: int) -> int:
+    """The written width × (n + m) / 15 within [1, 2]× (one network now holds n functions, one per row),
+    and never below the shared network's width by the rule."""
+    lo, hi = WIDTH_CLIP
+    return max(shared_width, int(round(base.width * min(hi, max(lo, (dim_x + dim_y) / REFERENCE_INPUTS)))))
 
 
 class InterpolantFilter(LearnedFilter):
@@ -184,6 +227,24 @@ class InterpolantFilter(LearnedFilter):
     search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
                                "time_scale": log_range(2.0, 100.0)},
                     "stage2": ONLINE_SPACE}
+
+    @classmethod
+    def size_rule(cls, base, dim_x, dim_y, n_particles):
+        """The shared rule, and per-coordinate fields where the pairs are few for many inputs
+        (:func:`per_coordinate_rule`)."""
+        rule = super().size_rule(base, dim_x, dim_y, n_particles)
+        return {**rule, **per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"])}
+
+    def configure(self, dim_x: int, dim_y: int, n_particles: int):
+        """As every learned filter's; a ``field`` given without a ``width`` takes the width the rule
+        gives that field (not the width of the field the rule would have chosen)."""
+        p = super().configure(dim_x, dim_y, n_particles)
+        if "field" in self.explicit and "width" not in self.explicit and self.nominal.sizing != "fixed":
+            width = super().size_rule(self.nominal, dim_x, dim_y, n_particles)["width"]
+            if p.field == "per-coordinate":
+                width = per_coordinate_width(self.nominal, dim_x, dim_y, width)
+            self.params = p = p.replace(width=width)
+        return p
 
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
@@ -212,7 +273,7 @@ class InterpolantFilter(LearnedFilter):
               z: torch.Tensor) -> torch.Tensor:
         """The interpolant regression loss: velocity b (and denoiser η where ε > 0) on these draws."""
         p = self.params
-        w_eta = p.denoiser_weight if self.net.eta is not None else 0.0
+        w_eta = p.denoiser_weight if self.net.has_eta else 0.0
         xt = (1 - tau) * x0 + tau * x1
         target = x1 - x0
         if p.eps > 0:

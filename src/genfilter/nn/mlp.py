@@ -11,7 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "ResidualBlock", "ResMLP", "TimeEmbedding", "ConditionalNet", "count_parameters"]
+__all__ = ["ACTIVATIONS", "ResidualBlock", "ResMLP", "TimeEmbedding", "ConditionalNet", "CoordinatewiseNet",
+           "count_parameters"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "gelu": nn.GELU,
                "softplus": nn.Softplus}
@@ -211,6 +212,41 @@ class ConditionalNet(nn.Module):
         if probes is None:
             return out, torch.diagonal(jv, dim1=1, dim2=2).sum(-1)
         return out, (jv * probes).sum(-1).mean(-1)
+
+
+class CoordinatewiseNet(nn.Module):
+    """One ResMLP that answers for one state coordinate at a time: row ``(x, y, emb(τ), e_k)`` gives the
+    ``per_coord`` outputs of coordinate ``k`` (``e_k`` the one-hot of k), as KRF's trunk does.
+
+    A shared network of width w spreads one hidden layer over all n outputs; here each output has the
+    whole hidden layer, and the one-hot selects which function it computes. Where the pairs are few for
+    the number of inputs (quadratic n = 30, N = 10^3), the shared layer could not be made wide enough for
+    n outputs without overfitting, and this one could (README, *Settings that follow the problem's
+    size*). The price is n rows per particle: n times the arithmetic of a shared network of the same width.
+    Returns (B, n, per_coord).
+    """
+
+    def __init__(self, dim_x: int, dim_y: int, per_coord: int, *, width: int = 64, depth: int = 2,
+                 act: str = "silu", layernorm: bool = False, time_dim: int = 0, time_scale: float = 100.0,
+                 time_max_period: float = 50.0) -> None:
+        super().__init__()
+        self.dim_x, self.dim_y, self.width = dim_x, dim_y, width
+        self.embed = TimeEmbedding(time_dim, time_scale, time_max_period) if time_dim else None
+        self.net = ResMLP(dim_x + dim_y + time_dim + dim_x, per_coord, width=width, depth=depth, act=act,
+                          layernorm=layernorm, zero_out=True)
+        self.register_buffer("onehot", torch.eye(dim_x))
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        B, n = x.shape
+        parts = [x, y if y.shape[0] == B else y.expand(B, -1)]
+        if self.embed is not None:
+            if tau is None:
+                raise ValueError("this network needs a time input tau")
+            tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
+            parts.append(self.embed(tau.expand(B) if tau.dim() == 0 else tau))
+        z = torch.cat(parts, dim=-1)
+        rows = torch.cat([z[:, None, :].expand(B, n, z.shape[1]), self.onehot.expand(B, n, n)], dim=-1)
+        return self.net(rows)
 
 
 def count_parameters(module: nn.Module) -> int:
