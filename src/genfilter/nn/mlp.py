@@ -157,6 +157,21 @@ class TimeEmbedding(nn.Module):
         return torch.cat([torch.cos(arg), torch.sin(arg)], dim=-1)
 
 
+def conditional_inputs(x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None,
+                       embed: "TimeEmbedding | None") -> torch.Tensor:
+    """``concat(x, y[, embed(tau)])``, one row per particle: a single row of ``y`` is broadcast, and
+    ``tau`` (a scalar or (B,)) is needed where the network has a time embedding."""
+    if y.shape[0] != x.shape[0]:
+        y = y.expand(x.shape[0], -1)
+    parts = [x, y]
+    if embed is not None:
+        if tau is None:
+            raise ValueError("this network needs a time input tau")
+        tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
+        parts.append(embed(tau.expand(x.shape[0]) if tau.dim() == 0 else tau))
+    return torch.cat(parts, dim=-1)
+
+
 class ConditionalNet(nn.Module):
     """A ResMLP on ``concat(x, y[, emb(tau)])``: the conditioning networks of OTF, FMF, SIF, SBF.
 
@@ -175,15 +190,7 @@ class ConditionalNet(nn.Module):
                           layernorm=layernorm, zero_out=zero_out, linear=linear)
 
     def inputs(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
-        if y.shape[0] != x.shape[0]:
-            y = y.expand(x.shape[0], -1)
-        parts = [x, y]
-        if self.embed is not None:
-            if tau is None:
-                raise ValueError("this network needs a time input tau")
-            tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
-            parts.append(self.embed(tau.expand(x.shape[0]) if tau.dim() == 0 else tau))
-        return torch.cat(parts, dim=-1)
+        return conditional_inputs(x, y, tau, self.embed)
 
     def features(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
         """The hidden features (B, width) that the output head reads."""
@@ -238,13 +245,7 @@ class CoordinatewiseNet(nn.Module):
 
     def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
         B, n = x.shape
-        parts = [x, y if y.shape[0] == B else y.expand(B, -1)]
-        if self.embed is not None:
-            if tau is None:
-                raise ValueError("this network needs a time input tau")
-            tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
-            parts.append(self.embed(tau.expand(B) if tau.dim() == 0 else tau))
-        z = torch.cat(parts, dim=-1)
+        z = conditional_inputs(x, y, tau, self.embed)
         rows = torch.cat([z[:, None, :].expand(B, n, z.shape[1]), self.onehot.expand(B, n, n)], dim=-1)
         return self.net(rows)
 
