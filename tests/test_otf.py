@@ -286,3 +286,19 @@ def test_default_linear_gaussian_cycle_meets_issue_12s_target():
     Gaussianity test failing on a Gaussian ensemble, or the decision lost after the first step."""
     ratio = decorrelated_cycle_ratio("otf", dim=6, seed=0)
     assert ratio < 2.0, ratio
+
+
+@pytest.mark.benchmark
+def test_tanh_where_pairs_are_few_takes_otf_below_the_enkf():
+    """Issue 14's N = 10^3 target at its size: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
+    OTF at its defaults (the size rule's tanh at width 128) at most 0.8x the EnKF's mean aa-SW2 (measured
+    0.685 against 0.936; with SiLU at 64 0.842, 0.90x, which fails it; checked). Catches a rule that stops
+    choosing tanh there, or an OTF that loses what it gained (about a minute)."""
+    from genfilter.experiment.run import run
+
+    model = gf.models.make("quadratic", dim=30)
+    otf = gf.filters.make("otf", seed=0)
+    errors = {name: float(np.mean(run(model, flt, n_particles=1000, n_steps=20, seed=0).error))
+              for name, flt in (("otf", otf), ("enkf", gf.filters.make("enkf", seed=0)))}
+    assert (otf.params.act, otf.params.width) == ("tanh", 128)
+    assert errors["otf"] < 0.8 * errors["enkf"], errors

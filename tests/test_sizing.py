@@ -34,7 +34,9 @@ def test_fewer_pairs_per_input_never_longer_or_wider(name):
     assert iters == sorted(iters) and widths == sorted(widths)
     # the interpolants' per-coordinate field (next tests) has its own width rule: here the shared one
     shared = {"field": "shared"} if name in INTERPOLANTS else {}
-    by_dim = [gf.filters.make(name, **shared).configure(n, n // 2, 1000) for n in (2, 10, 30, 60)]
+    # OTF widens where the pairs are few for many inputs (test_otf_takes_tanh_...): its shared rule below that
+    dims = (2, 10) if name == "otf" else (2, 10, 30, 60)
+    by_dim = [gf.filters.make(name, **shared).configure(n, n // 2, 1000) for n in dims]
     assert [p.width for p in by_dim] == sorted((p.width for p in by_dim), reverse=True)
     written = gf.filters.make(name).nominal.width
     assert by_dim[-1].width == written                    # never narrower than written (n = 30 test)
@@ -64,6 +66,25 @@ def test_interpolants_use_per_coordinate_fields_where_pairs_are_few_for_many_inp
     assert at(30, 1000, width=80).width == 80
     assert (at(10, 10_000, field="per-coordinate").width) == 128   # never narrower than the shared rule's
     assert at(30, 1000, sizing="fixed").field == "shared"
+
+
+def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
+    """OTF's bounded activation, at the interpolants' per-coordinate width, follows the same regime as their
+    per-coordinate fields (r < 1 and n + m > 15) and nowhere else; a user's act and sizing="fixed" win. Catches a rule that moves OTF at
+    the sizes its shipped figures were measured at (n = 10, N = 10^4 up to n = 40, Lorenz-63), or one that
+    overrides an explicit setting."""
+    def at(n, N, **kw):
+        return gf.filters.make("otf", **kw).configure(n, n // 2, N).act
+
+    assert at(30, 1000) == at(12, 1000) == at(30, 2000) == "tanh"
+    widths = {n: gf.filters.make("otf").configure(n, n // 2, 1000) for n in (12, 30)}
+    assert (widths[12].width, widths[12].critic_width, widths[30].width, widths[30].critic_width) == (77, 77, 128, 128)
+    assert gf.filters.make("otf").configure(40, 20, 10_000).width == 128             # the width rule's, as before
+    for n, N in ((10, 1000), (2, 100), (40, 10_000), (30, 5000)):
+        assert at(n, N) == "silu", (n, N)
+    assert gf.filters.make("otf").configure(3, 1, 100).act == "silu"             # Lorenz-63
+    assert at(30, 1000, act="relu") == "relu" and at(30, 1000, sizing="fixed") == "silu"
+    assert gf.filters.make("fmf").configure(30, 15, 1000).act == "silu"          # the interpolants keep theirs
 
 
 def test_a_later_setting_at_its_default_leaves_run_keys_unchanged():

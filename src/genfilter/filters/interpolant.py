@@ -64,8 +64,8 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, REFERENCE_INPUTS, TRAINING_SPACE, WIDTH_CLIP, HoldoutParams, LearnedFilter,
-                      NetParams, TimeParams, TrainingParams, pairs_per_input)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
+                      TrainingParams, few_pairs_for_many_inputs, input_width)
 
 __all__ = [
     "FMF",
@@ -204,7 +204,7 @@ def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_parti
     N = 10^3, seed 0, FMF over 20 steps 1.017 shared, 0.774 per coordinate at width 64, 0.563 at 128,
     0.551 at 256 (EnKF 0.936).
     """
-    if dim_x < 2 or dim_x + dim_y <= REFERENCE_INPUTS or pairs_per_input(dim_x, dim_y, n_particles) >= 1:
+    if dim_x < 2 or not few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
         return {}
     return {"field": "per-coordinate", "width": per_coordinate_width(base, dim_x, dim_y, shared_width)}
 
@@ -212,8 +212,7 @@ def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_parti
 def per_coordinate_width(base: InterpolantParams, dim_x: int, dim_y: int, shared_width: int) -> int:
     """The written width × (n + m) / 15 within [1, 2]× (one network now holds n functions, one per row),
     and never below the shared network's width by the rule."""
-    lo, hi = WIDTH_CLIP
-    return max(shared_width, int(round(base.width * min(hi, max(lo, (dim_x + dim_y) / REFERENCE_INPUTS)))))
+    return input_width(base.width, dim_x, dim_y, shared_width)
 
 
 class InterpolantFilter(LearnedFilter):

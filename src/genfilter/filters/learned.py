@@ -45,7 +45,8 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input", "input_growth", "trajectory_growth", "online_passes",
+           "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth", "trajectory_growth",
+           "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
@@ -162,6 +163,22 @@ GROWTH_CAP = 4.0          # input_growth's and trajectory_growth's cap: at most 
 def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
     """The size ratio r of the size rule: N / (n + m) relative to the defaults' 10^3 / 15."""
     return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
+
+
+def few_pairs_for_many_inputs(dim_x: int, dim_y: int, n_particles: int) -> bool:
+    """The regime where a filter's network changes form, not only size: fewer pairs per input than at
+    the measured size (r < 1) and more inputs than its 15 (quadratic n = 30 at N = 10^3, not Lorenz-63,
+    not n = 10, not N = 10^4 up to n = 40). There the interpolants answer per coordinate
+    (``interpolant.per_coordinate_rule``) and OTF's networks take a bounded activation (``OTF.size_rule``)."""
+    return dim_x + dim_y > REFERENCE_INPUTS and pairs_per_input(dim_x, dim_y, n_particles) < 1
+
+
+def input_width(written: int, dim_x: int, dim_y: int, floor: int) -> int:
+    """A width for a network that must hold more functions than at the measured size: the written width
+    × (n + m) / 15 within [1, 2]×, never below ``floor`` (the width rule's value). Used where
+    ``few_pairs_for_many_inputs`` holds: the interpolants' per-coordinate fields and OTF's networks."""
+    lo, hi = WIDTH_CLIP
+    return max(floor, int(round(written * min(hi, max(lo, (dim_x + dim_y) / REFERENCE_INPUTS)))))
 
 
 def input_growth(dim_x: int, dim_y: int, n_particles: int) -> float:

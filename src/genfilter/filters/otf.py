@@ -27,7 +27,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams, level_rate
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams, few_pairs_for_many_inputs,
+                      input_width, level_rate)
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -78,12 +79,28 @@ class OTF(LearnedFilter):
 
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles):
-        """The shared rule, and the online rate for the budget: above the written online iterations
-        the rate falls in proportion, so a higher level spends its iterations on a more precise
-        step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2 (level 0: 0.667 at N = 10³,
-        1.04 at 10⁴): level 16 at the written 10⁻³ gave 0.82 and 0.83, at 3·10⁻⁴ 0.64 and 0.55,
-        at 10⁻⁴ 0.60 and 0.56; the rule gives 2.5·10⁻⁴."""
-        return {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
+        """The shared rule, the online rate for the budget, and tanh where the pairs are few for many inputs.
+
+        * Above the written online iterations the rate falls in proportion, so a higher level spends its
+          iterations on a more precise step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2
+          (level 0: 0.667 at N = 10³, 1.04 at 10⁴): level 16 at the written 10⁻³ gave 0.82 and 0.83, at
+          3·10⁻⁴ 0.64 and 0.55, at 10⁻⁴ 0.60 and 0.56; the rule gives 2.5·10⁻⁴.
+        * Where ``few_pairs_for_many_inputs``: ``act="tanh"`` for both networks, at ``input_width``
+          (the interpolants' per-coordinate width: 128 at n = 30, N = 10³; 77 at n = 12). There the
+          observed coordinates' posteriors are narrow against the forecast; with SiLU the first analysis
+          did not follow y at all (README), and a saturating map squeezes them better (our reading of
+          these figures). Quadratic, 20 steps, mean aa-SW2, SiLU at 64 / tanh at 64 / the rule:
+          N = 10³, n = 30 (seeds 0–2; EnKF 0.924) 0.844 / 0.740 / 0.713; n = 20 (seeds 0–1) 0.628 /
+          0.611 / 0.539; n = 12 0.509 / 0.520 / 0.415; N = 2000, n = 30, seed 0, 0.685 / – / 0.524.
+          With more pairs tanh did not pay (n = 40, N = 10⁴, seeds 0–2: 0.560 against 0.525), so SiLU
+          and the width rule stay there.
+        """
+        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
+        if few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
+            rule["act"] = "tanh"
+            for key in cls.sized_widths:
+                rule[key] = input_width(getattr(base, key), dim_x, dim_y, rule[key])
+        return rule
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
