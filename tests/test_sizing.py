@@ -78,7 +78,8 @@ def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
 
     assert at(30, 1000) == at(12, 1000) == at(30, 2000) == "tanh"
     widths = {n: gf.filters.make("otf").configure(n, n // 2, 1000) for n in (12, 30)}
-    assert (widths[12].width, widths[12].critic_width, widths[30].width, widths[30].critic_width) == (77, 77, 128, 128)
+    assert (widths[12].width, widths[12].critic_width) == (77, 77)
+    assert (widths[30].width, widths[30].critic_width) == (128, 128)
     assert gf.filters.make("otf").configure(40, 20, 10_000).width == 128             # the width rule's, as before
     for n, N in ((10, 1000), (2, 100), (40, 10_000), (30, 5000)):
         assert at(n, N) == "silu", (n, N)

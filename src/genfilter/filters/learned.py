@@ -45,8 +45,8 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
            "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth", "trajectory_growth",
-           "online_passes",
+           "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth",
+           "trajectory_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
