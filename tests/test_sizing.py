@@ -70,9 +70,9 @@ def test_interpolants_use_per_coordinate_fields_where_pairs_are_few_for_many_inp
 
 def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
     """OTF's bounded activation, at the interpolants' per-coordinate width, follows the same regime as their
-    per-coordinate fields (r < 1 and n + m > 15) and nowhere else; a user's act and sizing="fixed" win. Catches a rule that moves OTF at
-    the sizes its shipped figures were measured at (n = 10, N = 10^4 up to n = 40, Lorenz-63), or one that
-    overrides an explicit setting."""
+    per-coordinate fields (r < 1 and n + m > 15) and nowhere else; a user's act and sizing="fixed" win.
+    Catches a rule that moves OTF at the sizes its shipped figures were measured at (n = 10, N = 10^4 up to
+    n = 40, Lorenz-63), or one that overrides an explicit setting."""
     def at(n, N, **kw):
         return gf.filters.make("otf", **kw).configure(n, n // 2, N).act
 
