@@ -195,7 +195,8 @@ class _Fields(nn.Module):
 
 def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_particles: int, shared_width: int) -> dict:
     """``field="per-coordinate"`` where the pairs per input r < 1 and there are more inputs than the 15 the
-    defaults were measured at, with :func:`per_coordinate_width`; elsewhere nothing (Lorenz-63 included).
+    defaults were measured at, at :func:`~genfilter.filters.learned.input_width` (one network now holds n
+    functions, one per row); elsewhere nothing (Lorenz-63 included).
 
     One shared hidden layer of width 64 must carry n different functions at once; with few pairs per
     input it cannot be widened without overfitting (quadratic n = 30, N = 10^3: width 256 was worse), and
@@ -206,13 +207,7 @@ def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_parti
     """
     if dim_x < 2 or not few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
         return {}
-    return {"field": "per-coordinate", "width": per_coordinate_width(base, dim_x, dim_y, shared_width)}
-
-
-def per_coordinate_width(base: InterpolantParams, dim_x: int, dim_y: int, shared_width: int) -> int:
-    """The written width × (n + m) / 15 within [1, 2]× (one network now holds n functions, one per row),
-    and never below the shared network's width by the rule."""
-    return input_width(base.width, dim_x, dim_y, shared_width)
+    return {"field": "per-coordinate", "width": input_width(base.width, dim_x, dim_y, shared_width)}
 
 
 class InterpolantFilter(LearnedFilter):
@@ -241,7 +236,7 @@ class InterpolantFilter(LearnedFilter):
         if "field" in self.explicit and "width" not in self.explicit and self.nominal.sizing != "fixed":
             width = super().size_rule(self.nominal, dim_x, dim_y, n_particles)["width"]
             if p.field == "per-coordinate":
-                width = per_coordinate_width(self.nominal, dim_x, dim_y, width)
+                width = input_width(self.nominal.width, dim_x, dim_y, width)
             self.params = p = p.replace(width=width)
         return p
 
