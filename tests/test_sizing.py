@@ -70,9 +70,10 @@ def test_interpolants_use_per_coordinate_fields_where_pairs_are_few_for_many_inp
 
 def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
     """OTF's bounded activation, at the interpolants' per-coordinate width, follows the same regime as their
-    per-coordinate fields (r < 1 and n + m > 15) and nowhere else; a user's act and sizing="fixed" win.
+    per-coordinate fields (r < 1 and n + m > 15) and nowhere else; a user's act and sizing="fixed" win, and
+    an act given alone takes that activation's widths.
     Catches a rule that moves OTF at the sizes its shipped figures were measured at (n = 10, N = 10^4 up to
-    n = 40, Lorenz-63), or one that overrides an explicit setting."""
+    n = 40, Lorenz-63), one that overrides an explicit setting, or one that leaves a user's SiLU at tanh's widths."""
     def at(n, N, **kw):
         return gf.filters.make("otf", **kw).configure(n, n // 2, N).act
 
@@ -85,6 +86,12 @@ def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
         assert at(n, N) == "silu", (n, N)
     assert gf.filters.make("otf").configure(3, 1, 100).act == "silu"             # Lorenz-63
     assert at(30, 1000, act="relu") == "relu" and at(30, 1000, sizing="fixed") == "silu"
+    # an act given alone brings that activation's widths, not the tanh package's
+    silu = gf.filters.make("otf", act="silu").configure(30, 15, 1000)
+    assert (silu.act, silu.width, silu.critic_width) == ("silu", 64, 64)
+    tanh = gf.filters.make("otf", act="tanh").configure(30, 15, 1000)
+    assert (tanh.width, tanh.critic_width) == (128, 128)
+    assert gf.filters.make("otf", act="silu", width=96).configure(30, 15, 1000).critic_width == 64
     assert gf.filters.make("fmf").configure(30, 15, 1000).act == "silu"          # the interpolants keep theirs
 
 
@@ -210,6 +217,30 @@ def test_explicit_settings_presets_and_fixed_are_kept():
     assert preset.configure(3, 1, 100) == preset.nominal
     # the budget level sets online_iters explicitly; the rule never touches the online settings
     assert gf.filters.make("fmf", budget=4).configure(3, 1, 100).online_iters == 64
+
+
+def test_rules_see_what_was_given_and_older_four_argument_rules_still_apply():
+    """``configure`` passes the user's settings to a rule that takes ``given``, and calls a user's rule
+    written with the four sizes alone as before. Catches a rule that cannot tell a given setting from
+    a default (the packages of OTF and the interpolants need it), and a change that breaks users' filters."""
+    from genfilter.filters.otf import OTF
+    seen = {}
+
+    class Recording(OTF):
+        @classmethod
+        def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
+            seen["given"] = given
+            return super().size_rule(base, dim_x, dim_y, n_particles, given)
+
+    class Older(OTF):
+        @classmethod
+        def size_rule(cls, base, dim_x, dim_y, n_particles):
+            return {"width": 99, "critic_width": 98}
+
+    Recording(width=70, budget=2).configure(30, 15, 1000)
+    assert seen["given"] == {"width", "online_iters"}
+    older = Older(critic_width=40).configure(3, 1, 100)
+    assert (older.width, older.critic_width) == (99, 40)
 
 
 def test_rule_reads_only_sizes_and_is_reapplied_from_the_written_settings():

@@ -223,22 +223,16 @@ class InterpolantFilter(LearnedFilter):
                     "stage2": ONLINE_SPACE}
 
     @classmethod
-    def size_rule(cls, base, dim_x, dim_y, n_particles):
+    def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
         """The shared rule, and per-coordinate fields where the pairs are few for many inputs
-        (:func:`per_coordinate_rule`)."""
-        rule = super().size_rule(base, dim_x, dim_y, n_particles)
-        return {**rule, **per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"])}
-
-    def configure(self, dim_x: int, dim_y: int, n_particles: int):
-        """As every learned filter's; a ``field`` given without a ``width`` takes the width the rule
-        gives that field (not the width of the field the rule would have chosen)."""
-        p = super().configure(dim_x, dim_y, n_particles)
-        if "field" in self.explicit and "width" not in self.explicit and self.nominal.sizing != "fixed":
-            width = super().size_rule(self.nominal, dim_x, dim_y, n_particles)["width"]
-            if p.field == "per-coordinate":
-                width = input_width(self.nominal.width, dim_x, dim_y, width)
-            self.params = p = p.replace(width=width)
-        return p
+        (:func:`per_coordinate_rule`). A ``field`` the user gave takes the width the rule gives that
+        field, not the width of the field the rule would have chosen."""
+        rule = super().size_rule(base, dim_x, dim_y, n_particles, given)
+        if "field" not in given:
+            return {**rule, **per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"])}
+        if base.field == "per-coordinate":
+            rule["width"] = input_width(base.width, dim_x, dim_y, rule["width"])
+        return rule
 
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:

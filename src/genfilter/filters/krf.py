@@ -94,7 +94,7 @@ class KRF(LearnedFilter):
                     "stage2": ONLINE_SPACE}
 
     @classmethod
-    def size_rule(cls, base, dim_x, dim_y, n_particles):
+    def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
         """The shared rule, and held-out early stopping (a fifth of the pairs) where there are fewer
         pairs per input than at the reference size (r < 1). Lorenz-63, N = 100, seeds 0-4: mean
         aa-SW2 3.45 and no failure, against 4.06 with one seed diverged; quadratic n = 30, N = 10^3,
@@ -108,7 +108,7 @@ class KRF(LearnedFilter):
         (:func:`~genfilter.filters.learned.online_passes`: 17 iterations at N = 100 and 250, 32 at 500):
         at N = 100 the written 64 refit 100 pairs 64 times a step. Lorenz-63, mean aa-SW2 (this
         project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.68 against 5.34."""
-        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base),
+        rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base),
                 "online_iters": online_passes(base, n_particles)}
         if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
             rule["holdout"] = 0.2

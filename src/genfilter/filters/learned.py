@@ -24,6 +24,7 @@ import copy
 import dataclasses
 import math
 import hashlib
+import inspect
 import json
 import time
 from contextlib import contextmanager
@@ -349,9 +350,15 @@ class LearnedFilter(Filter):
 
     # -- size-following settings ----------------------------------------------------------------
     @classmethod
-    def size_rule(cls, base: Params, dim_x: int, dim_y: int, n_particles: int) -> dict[str, Any]:
+    def size_rule(cls, base: Params, dim_x: int, dim_y: int, n_particles: int,
+                  given: frozenset[str] = frozenset()) -> dict[str, Any]:
         """Settings for a problem of state dimension ``dim_x``, observation dimension ``dim_y`` and
-        ``n_particles`` pairs, from the written defaults ``base`` (see :func:`sized_settings`)."""
+        ``n_particles`` pairs, from the nominal settings ``base`` (see :func:`sized_settings`).
+
+        ``given`` names the settings the user gave (their values are in ``base``). :meth:`configure`
+        drops the rule's value for each of them anyway; a rule reads ``given`` where its settings come
+        as a package, so that a setting given alone does not leave the others at the package's values
+        (OTF's tanh and its widths, the interpolants' field and its width)."""
         rule = sized_settings(base, dim_x, dim_y, n_particles, widths=cls.sized_widths, longer=cls.sized_longer,
                               larger_batch=cls.sized_batch)
         keep = set(cls.sized_widths) | ({"spinup_iters"} if cls.sized_length else set()) \
@@ -375,7 +382,7 @@ class LearnedFilter(Filter):
         """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by
         override or preset) takes the value of :meth:`size_rule`. Called by ``run`` before the
         first step (so records hold the resolved settings) and by the first analysis otherwise."""
-        rule = {} if self.nominal.sizing == "fixed" else self.size_rule(self.nominal, dim_x, dim_y, n_particles)
+        rule = {} if self.nominal.sizing == "fixed" else _call_size_rule(self, dim_x, dim_y, n_particles)
         self.params = self.nominal.replace(**{k: v for k, v in rule.items() if k not in self.explicit})
         return self.params
 
@@ -536,6 +543,15 @@ class LearnedFilter(Filter):
 
 
 _SPINUPS: dict | None = None
+
+
+def _call_size_rule(flt: LearnedFilter, dim_x: int, dim_y: int, n_particles: int) -> dict[str, Any]:
+    """``flt.size_rule`` with the settings the user gave, where the rule takes them (a filter written
+    before ``given`` existed keeps its four-argument rule)."""
+    args = (flt.nominal, dim_x, dim_y, n_particles)
+    if "given" in inspect.signature(flt.size_rule).parameters:
+        return flt.size_rule(*args, given=flt.explicit)
+    return flt.size_rule(*args)
 
 
 @contextmanager

@@ -78,7 +78,7 @@ class OTF(LearnedFilter):
                     "stage2": ONLINE_SPACE}
 
     @classmethod
-    def size_rule(cls, base, dim_x, dim_y, n_particles):
+    def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
         """The shared rule, the online rate for the budget, and tanh where the pairs are few for many inputs.
 
         * Above the written online iterations the rate falls in proportion, so a higher level spends its
@@ -94,10 +94,14 @@ class OTF(LearnedFilter):
           0.611 / 0.539; n = 12 0.509 / 0.520 / 0.415; N = 2000, n = 30, seed 0, 0.685 / – / 0.524.
           With more pairs tanh did not pay (n = 40, N = 10⁴, seeds 0–2: 0.560 against 0.525), so SiLU
           and the width rule stay there.
+        * An ``act`` the user gave takes the widths the rule gives that activation here: tanh's wider
+          ones, any other the width rule's (so ``act="silu"`` alone restores the former networks).
         """
-        rule = {**super().size_rule(base, dim_x, dim_y, n_particles), **level_rate(cls, base)}
+        rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
         if few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
-            rule["act"] = "tanh"
+            rule["act"] = base.act if "act" in given else "tanh"
+            if rule["act"] != "tanh":
+                return rule
             for key in cls.sized_widths:
                 rule[key] = input_width(getattr(base, key), dim_x, dim_y, rule[key])
         return rule
