@@ -8,6 +8,7 @@ minute; the runs at the shipped budgets and at N = 10^4 are marked ``benchmark``
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -283,6 +284,36 @@ def test_filter_limits_targets_of_a_map_that_extrapolates_in_y():
     free, _, _ = analysis(tail_z=0.0)
     assert free[0, 0] > top + 20, free[0, 0]
     np.testing.assert_allclose(np.delete(xa, 0), np.delete(free, 0))  # nobody else moves
+
+
+def test_y_smoothing_jitters_y_alone_and_keeps_its_variance():
+    """Catches ``y_smoothing`` jittering x as well, adding noise without the sqrt(1 - h^2) factor (the
+    batch's y variance would grow by h^2: 1.09 at h = 0.3, against a standard error of about 0.02
+    here), or not smoothing at all: the NLL must see the pairs' x unchanged and y standardised
+    and jittered by h."""
+    model = small_linear_model(dim=2, obs_dim=2)
+    rng = np.random.default_rng(5)
+    x = model.sample_initial(4000, rng)
+    y = model.observe(x, rng)
+    flt = gf.filters.make("krf", seed=0, spinup_iters=1, batch_size=4000, y_smoothing=0.3)
+    flt.assimilate(x, y, y.mean(0))                   # builds the network and fits one batch
+    seen = {}
+    nll = flt.net.nll
+
+    def capture(w, yb):
+        seen["w"], seen["y"] = w, yb
+        return nll(w, yb)
+    flt.net.nll = capture
+    flt.assimilate(x, y, y.mean(0))                   # an online step: one more batch
+    std = flt.standardizer
+    xs, ys = (torch.as_tensor(v, dtype=torch.float32) for v in (std.x(x), std.y(y)))
+    w, order = seen["w"], torch.argsort(seen["w"][:, 0])
+    pairs = torch.argsort(xs[:, 0])                   # the batch is a permutation of the pairs: align it
+    torch.testing.assert_close(w[order], xs[pairs])                   # x: the pairs themselves
+    var = seen["y"].var(0)
+    assert torch.all((var - 1.0).abs() < 0.06), var                   # variance kept (not 1 + h^2)
+    jitter = seen["y"][order] - math.sqrt(1 - 0.3 ** 2) * ys[pairs]
+    assert torch.all((jitter.std(0) - 0.3).abs() < 0.02), jitter.std(0)   # y jittered by h (0.05 if not)
 
 
 @pytest.mark.benchmark

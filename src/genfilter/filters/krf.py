@@ -27,6 +27,13 @@ further out still, and the run grew to ``|x| = 8e4`` by step 20 (seed 601; mean 
 Limiting the continuation's target to ``+-tail_z`` (default 6: probability 2e-9 under the N(0, 1)
 reference) breaks this feedback and changes nothing inside the data range.
 
+Option ``y_smoothing`` (off by default) smooths the pairs' ``y`` alone, as OTF smooths its pairs
+(``sqrt(1-h^2) y + h xi``): the learned map then depends on ``y`` more smoothly, and the composed map
+moves fewer particles between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean
+aa-SW2 at h = 0.3 against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-2, 1.69 against
+2.09; but N = 250, seeds 0-4, 3.25 against 2.73 (one seed 6.58 against 2.31). Not checked on the
+quadratic or linear-Gaussian models, where the observation is sharper relative to y's spread.
+
 Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
 ``w = L^{-1}(x - K y)`` (``K`` from :func:`genfilter.filters.enkf.ensemble_gain`; exact for
 Gaussians, the stochastic EnKF at an identity network) and learns the network on ``w``; it is
@@ -73,6 +80,9 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
     smoothing: float = param(0.0, lo=0.0, hi=1.0,
                              doc="kernel smoothing of the training pairs: std of the Gaussian jitter added "
                                  "to standardised x and y of each mini-batch (0 = off)")
+    y_smoothing: float = param(0.0, lo=0.0, hi=0.9, keyless_default=True,
+                               doc="kernel smoothing of the pairs' y alone, variance-preserving: each mini-batch's "
+                                   "standardised y becomes sqrt(1-h^2) y + h xi (0 = off)")
     online_lr: float = like(TrainingParams, "online_lr", 3e-4)
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
@@ -167,6 +177,8 @@ class KRF(LearnedFilter):
             if p.smoothing > 0:  # kernel-smoothed empirical joint: a smoother map, less degeneracy
                 wb = wb + p.smoothing * torch.randn(wb.shape, generator=self.gen, device=self.device)
                 yb = yb + p.smoothing * torch.randn(yb.shape, generator=self.gen, device=self.device)
+            if p.y_smoothing > 0:  # a smoother dependence on y, with x's conditional widths left as they are
+                yb = self.kernel_smooth(yb, p.y_smoothing)
             return self.net.nll(wb, yb)
 
         self.net.train()
