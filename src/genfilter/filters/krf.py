@@ -32,8 +32,8 @@ Option ``y_smoothing`` (off by default) smooths the pairs' ``y`` alone, as OTF s
 moves fewer particles between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean
 aa-SW2 at h = 0.3 against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-2, 1.69 against
 2.09; N = 250, seeds 0-9, 3.40 against 3.31 (seeds 0-4 3.25 against 2.73, one seed 6.58 against
-2.31). Quadratic, 20 steps: n = 10, N = 10^3, seeds 0-2, 0.325 against 0.322; N = 10^4, seed 0, 0.227
-against 0.275. Linear-Gaussian, N = 2000, 10 steps, seeds 0-2,
+2.31). Quadratic, 20 steps: n = 10, N = 10^3, seeds 0-2, 0.325 against 0.322; N = 10^4, seed 0, n = 10 0.227
+against 0.275, n = 30 0.227 against 0.226. Linear-Gaussian, N = 2000, 10 steps, seeds 0-2,
 error/floor at n = 4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48.
 
 Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
