@@ -229,8 +229,8 @@ class InterpolantFilter(LearnedFilter):
         field, not the width of the field the rule would have chosen."""
         rule = super().size_rule(base, dim_x, dim_y, n_particles, given)
         if "field" not in given:
-            return {**rule, **per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"])}
-        if base.field == "per-coordinate":
+            rule.update(per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"]))
+        elif base.field == "per-coordinate":
             rule["width"] = input_width(base.width, dim_x, dim_y, rule["width"])
         return rule
 

@@ -98,10 +98,9 @@ class OTF(LearnedFilter):
           ones, any other the width rule's (so ``act="silu"`` alone restores the former networks).
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
-        if few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
-            rule["act"] = base.act if "act" in given else "tanh"
-            if rule["act"] != "tanh":
-                return rule
+        act = base.act if "act" in given else "tanh"
+        if act == "tanh" and few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
+            rule["act"] = act
             for key in cls.sized_widths:
                 rule[key] = input_width(getattr(base, key), dim_x, dim_y, rule[key])
         return rule
