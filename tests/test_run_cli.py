@@ -218,6 +218,18 @@ def test_cli_bench_dims_reports_each_dimension_and_the_cost_slope(tmp_path, caps
     assert "n=2, N=200" in out and "n=4, N=200" in out and "slope" in out
 
 
+def test_cli_bench_dims_with_one_dimension_still_reports_it(tmp_path):
+    """bench --dims with a single n (a resumed or split sweep): the rows still carry ``dim`` and the
+    per-n tables and figure are written (catches the summary dropping ``dim`` when the records hold
+    one dimension, which made the command fail with KeyError after its runs had finished)."""
+    path = tmp_path / "one.json"
+    assert main(["bench", "--filters", "sir", "--sizes", "150", "--dims", "4", "--steps", "2",
+                 "--json", str(path)]) == 0
+    rep = json.loads(path.read_text())
+    assert {(r["filter"], r["dim"]) for r in rep["summary"]} == {("enkf", 4), ("sir", 4)}
+    assert (tmp_path / "one-dims-N150.png").stat().st_size > 0
+
+
 def test_bench_dims_on_the_linear_gaussian_model_observe_half_the_state():
     """bench --dims on linear-gaussian: m = n/2 at each n unless --obs-dim is given (catches the
     model's default m = 2 kept at every n, which made n = 8 a different problem from the issue's)."""

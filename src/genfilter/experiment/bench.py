@@ -82,12 +82,14 @@ def _sem(values) -> float | None:
     return float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None
 
 
-def summarise(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str]) -> list[dict[str, Any]]:
-    """One row per (filter, N), or per (filter, n, N) where the records hold several dimensions
-    (the rows then carry ``dim``): means over seeds, the paper-protocol ratio with its standard
-    error, the EnKF timing ratio and the speed-up over the paper code's figures."""
+def summarise(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str],
+              by_dim: bool = False) -> list[dict[str, Any]]:
+    """One row per (filter, N), or per (filter, n, N) where the records hold several dimensions or
+    ``by_dim`` asks for it (``bench --dims``, even with one n; the rows then carry ``dim``): means
+    over seeds, the paper-protocol ratio with its standard error, the EnKF timing ratio and the
+    speed-up over the paper code's figures."""
     dims = sorted({d for d in map(_dim_of, records) if d is not None})
-    if len(dims) <= 1:
+    if len(dims) == 0 or (len(dims) == 1 and not by_dim):
         return _summarise_one(records, sizes, filters)
     rows = []
     for d in dims:
@@ -178,7 +180,7 @@ def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequenc
     import torch
 
     plain = [{k: v for k, v in r.items() if k not in ("truth", "observations", "traceback", "info")} for r in records]
-    summary = summarise(records, sizes, filters)
+    summary = summarise(records, sizes, filters, by_dim=dims is not None)
     return {"machine": {"platform": platform.platform(), "python": sys.version.split()[0], "torch": torch.__version__,
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
             "config": {"model": model, "model_params": model_params or {}, "dim": dim,
