@@ -289,3 +289,21 @@ def test_krf_online_steps_make_the_written_passes_below_10_3_pairs():
     assert gf.filters.make("krf", online_iters=40).configure(3, 1, 100).online_iters == 40
     assert gf.filters.make("krf", budget=4).configure(3, 1, 100).online_iters == 64
     assert gf.filters.make("otf").configure(3, 1, 100).online_iters == gf.filters.make("otf").nominal.online_iters
+
+
+def test_committed_result_records_keep_the_keys_their_specs_have_today():
+    """Every run committed under ``experiments/results`` is found again by the command that made it: the
+    key its stored spec hashes to today is its file name. Catches a default changed (or a setting added)
+    without ``keyless_value``/``keyless_default``, which would silently orphan the stored runs and make
+    the README's resume commands rerun them, and a default changed without rerunning the runs it affects."""
+    import json
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parents[1] / "experiments" / "results").glob("*/runs/*.json"))
+    assert len(files) > 100
+    wrong = []
+    for f in files:
+        spec = json.loads(f.read_text())["spec"]
+        if RunSpec(**spec).key() != f.stem:
+            wrong.append(f"{f.parent.parent.name}/{f.name} ({spec['filter']})")
+    assert not wrong, f"{len(wrong)} stored run(s) would be orphaned: {wrong[:5]}"

@@ -15,15 +15,25 @@ from typing import Any, Mapping, Sequence
 __all__ = ["Params", "param", "like", "parse_value", "Dim", "log_range", "linear_range", "int_range", "choice"]
 
 
+_NO_VALUE = object()
+
+
 def param(default: Any, *, lo: float | None = None, hi: float | None = None,
-          choices: Sequence[Any] | None = None, doc: str = "", keyless_default: bool = False) -> Any:
+          choices: Sequence[Any] | None = None, doc: str = "", keyless_default: bool = False,
+          keyless_value: Any = _NO_VALUE) -> Any:
     """A dataclass field with its validation rule: numeric range ``[lo, hi]`` or ``choices``.
 
     ``keyless_default``: a setting added after result stores were made; at its default (the
     behaviour of before) :meth:`Params.keyed` leaves it out, so the runs of those stores keep their keys.
+    ``keyless_value``: the same for a setting whose default has since changed: left out of the key while
+    it holds this value (the behaviour of the stored runs), kept in it at any other, the new default
+    included, so that runs at the new default never take the old runs' keys.
     """
-    return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "choices": choices, "doc": doc,
-                                                        "keyless_default": keyless_default})
+    keyless = default if keyless_default else keyless_value
+    md = {"lo": lo, "hi": hi, "choices": choices, "doc": doc}
+    if keyless is not _NO_VALUE:
+        md["keyless_value"] = keyless
+    return dataclasses.field(default=default, metadata=md)
 
 
 def like(cls: type, name: str, default: Any, *, doc: str | None = None) -> Any:
@@ -31,7 +41,7 @@ def like(cls: type, name: str, default: Any, *, doc: str | None = None) -> Any:
     subclass retunes an inherited hyper-parameter without restating its range."""
     md = {f.name: f for f in dataclasses.fields(cls)}[name].metadata
     return param(default, lo=md.get("lo"), hi=md.get("hi"), choices=md.get("choices"),
-                 doc=md.get("doc", "") if doc is None else doc, keyless_default=md.get("keyless_default", False))
+                 doc=md.get("doc", "") if doc is None else doc, keyless_value=md.get("keyless_value", _NO_VALUE))
 
 
 def _allowed(f: dataclasses.Field) -> str:
@@ -106,11 +116,11 @@ class Params:
         return dataclasses.asdict(self)
 
     def keyed(self) -> dict[str, Any]:
-        """:meth:`as_dict` without the ``keyless_default`` settings that hold their default: what a run's
-        key hashes, so that a setting added later does not change the keys of the runs made before it."""
+        """:meth:`as_dict` without the settings that hold their ``keyless_value`` (see :func:`param`): what
+        a run's key hashes, so that a setting added later does not change the keys of the runs made before it."""
         out = self.as_dict()
         for f in dataclasses.fields(self):
-            if f.metadata.get("keyless_default") and out[f.name] == f.default:
+            if "keyless_value" in f.metadata and out[f.name] == f.metadata["keyless_value"]:
                 del out[f.name]
         return out
 
