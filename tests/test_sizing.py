@@ -307,3 +307,21 @@ def test_committed_result_records_keep_the_keys_their_specs_have_today():
         if RunSpec(**spec).key() != f.stem:
             wrong.append(f"{f.parent.parent.name}/{f.name} ({spec['filter']})")
     assert not wrong, f"{len(wrong)} stored run(s) would be orphaned: {wrong[:5]}"
+
+
+def test_krf_smooths_y_where_pairs_are_few_and_fades_it_where_they_are_many():
+    """KRF's ``y_smoothing``: the written 0.3 up to r = 10 pairs per input (Lorenz-63 N = 100, quadratic
+    n = 10 at N = 10^4, linear-Gaussian n = 4 at N = 2000), h * 10 / r beyond (quadratic n = 2,
+    N = 10^4, where 0.3 doubled the first analysis's error). The unsmoothed setting keeps the key of the
+    runs stored before the option existed; the new default does not take it. Catches the fade lost or
+    inverted, the knee moved, the explicit value overridden, or the default made keyless (which would
+    reuse the unsmoothed runs as if they were smoothed)."""
+    krf = lambda **kw: gf.filters.make("krf", **kw)
+    assert krf().configure(3, 1, 100).y_smoothing == 0.3
+    assert krf().configure(10, 5, 10_000).y_smoothing == 0.3                 # r = 10 exactly
+    assert krf().configure(4, 2, 2000).y_smoothing == 0.3
+    assert krf().configure(2, 1, 10_000).y_smoothing == pytest.approx(0.3 * 10 / 50, abs=1e-3)
+    assert krf().configure(3, 1, 5000).y_smoothing < krf().configure(3, 1, 1000).y_smoothing
+    assert krf(y_smoothing=0.5).configure(2, 1, 10_000).y_smoothing == 0.5
+    spec = lambda **fp: RunSpec("lorenz63", "krf", n_particles=100, seed=0, filter_params=fp).config()["params"]
+    assert "y_smoothing" not in spec(y_smoothing=0.0) and spec()["y_smoothing"] == 0.3

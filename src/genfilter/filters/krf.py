@@ -27,14 +27,14 @@ further out still, and the run grew to ``|x| = 8e4`` by step 20 (seed 601; mean 
 Limiting the continuation's target to ``+-tail_z`` (default 6: probability 2e-9 under the N(0, 1)
 reference) breaks this feedback and changes nothing inside the data range.
 
-Option ``y_smoothing`` (off by default) smooths the pairs' ``y`` alone, as OTF smooths its pairs
-(``sqrt(1-h^2) y + h xi``): the learned map then depends on ``y`` more smoothly, and the composed map
-moves fewer particles between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean
-aa-SW2 at h = 0.3 against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-2, 1.69 against
-2.09; N = 250, seeds 0-9, 3.40 against 3.31 (seeds 0-4 3.25 against 2.73, one seed 6.58 against
-2.31). Quadratic, 20 steps: n = 10, N = 10^3, seeds 0-2, 0.325 against 0.322; N = 10^4, seed 0, n = 10 0.227
-against 0.275, n = 30 0.227 against 0.226. Linear-Gaussian, N = 2000, 10 steps, seeds 0-2,
-error/floor at n = 4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48.
+``y_smoothing`` (default 0.3, faded by the size rule where the pairs per input are many:
+:func:`faded_bandwidth`) smooths the pairs' ``y`` alone, as OTF smooths its pairs (``sqrt(1-h^2) y +
+h xi``): the learned map then depends on ``y`` more smoothly, and the composed map moves fewer particles
+between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean aa-SW2 at h = 0.3
+against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-2, 1.69 against 2.09; N = 250,
+seeds 0-9, 3.40 against 3.31. Quadratic, N = 10^4, 20 steps, seeds 0-2: n = 10 0.243 against 0.302; n =
+2 lost (see :func:`faded_bandwidth`). Linear-Gaussian, N = 2000, 10 steps, seeds 0-2, error/floor at n =
+4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48. ``y_smoothing=0`` is the unsmoothed fit.
 
 Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
 ``w = L^{-1}(x - K y)`` (``K`` from :func:`genfilter.filters.enkf.ensemble_gain`; exact for
@@ -82,14 +82,34 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
     smoothing: float = param(0.0, lo=0.0, hi=1.0,
                              doc="kernel smoothing of the training pairs: std of the Gaussian jitter added "
                                  "to standardised x and y of each mini-batch (0 = off)")
-    y_smoothing: float = param(0.0, lo=0.0, hi=0.9, keyless_default=True,
+    y_smoothing: float = param(0.3, lo=0.0, hi=0.9, keyless_value=0.0,
                                doc="kernel smoothing of the pairs' y alone, variance-preserving: each mini-batch's "
-                                   "standardised y becomes sqrt(1-h^2) y + h xi (0 = off)")
+                                   "standardised y becomes sqrt(1-h^2) y + h xi (0 = off); the size rule fades it "
+                                   "where the pairs per input are many (KRF.size_rule)")
     online_lr: float = like(TrainingParams, "online_lr", 3e-4)
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
                                        "lost on linear-Gaussian posteriors with it (n = 4 / 6 / 8: error/floor "
                                        "2.99 / 4.34 / 3.51 against 2.16 / 3.09 / 2.48); its own linear part is ``affine``")
+
+
+# Pairs per input (the size rule's r) up to which KRF's y-smoothing keeps its written bandwidth.
+Y_SMOOTHING_FULL_UP_TO = 10.0
+
+
+def faded_bandwidth(h: float, dim_x: int, dim_y: int, n_particles: int) -> float:
+    """KRF's ``y_smoothing`` for a problem's size: the written ``h`` up to r = 10 pairs per input
+    (:func:`~genfilter.filters.learned.pairs_per_input`), then ``h * 10 / r``. A smoothing bandwidth
+    has to shrink as the pairs grow, or its bias stays where the fit no longer needs the
+    regularisation. Quadratic, N = 10^4, 20 steps, mean aa-SW2: at n = 2 (r = 50) h = 0.3 doubled the
+    first analysis's error (seeds 3-5: 0.043 / 0.095 / 0.063 against 0.019 / 0.035 / 0.026) and lost
+    over the cycle (seeds 0-5: 0.215 against 0.152); that first error grows as h^2 (seed 1: 0.013,
+    0.019, 0.036, 0.055 at h = 0, 0.1, 0.2, 0.3), so the rule's 0.06 there adds about 0.002. At n = 10
+    (r = 10) h = 0.3 gained over the cycle (seeds 0-2: 0.243 against 0.302)."""
+    r = pairs_per_input(dim_x, dim_y, n_particles)
+    if r <= Y_SMOOTHING_FULL_UP_TO * (1 + 1e-9):   # r = 10 exactly (n = 10, N = 10^4) keeps h
+        return float(h)
+    return round(float(h) * Y_SMOOTHING_FULL_UP_TO / r, 3)
 
 
 class KRF(LearnedFilter):
@@ -121,7 +141,8 @@ class KRF(LearnedFilter):
         at N = 100 the written 64 refit 100 pairs 64 times a step. Lorenz-63, mean aa-SW2 (this
         project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.68 against 5.34."""
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base),
-                "online_iters": online_passes(base, n_particles)}
+                "online_iters": online_passes(base, n_particles),
+                "y_smoothing": faded_bandwidth(base.y_smoothing, dim_x, dim_y, n_particles)}
         if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
             rule["holdout"] = 0.2
         return rule
