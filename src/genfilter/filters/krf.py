@@ -31,7 +31,7 @@ reference) breaks this feedback and changes nothing inside the data range.
 :func:`faded_bandwidth`) smooths the pairs' ``y`` alone, as OTF smooths its pairs (``sqrt(1-h^2) y +
 h xi``): the learned map then depends on ``y`` more smoothly, and the composed map moves fewer particles
 between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean aa-SW2 at h = 0.3
-against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-2, 1.69 against 2.09; N = 250,
+against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-4, 1.69 against 2.56; N = 250,
 seeds 0-9, 3.40 against 3.31. Quadratic, N = 10^4, 20 steps, seeds 0-2: n = 10 0.243 against 0.302; n =
 2 lost (see :func:`faded_bandwidth`). Linear-Gaussian, N = 2000, 10 steps, seeds 0-2, error/floor at n =
 4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48. ``y_smoothing=0`` is the unsmoothed fit.
