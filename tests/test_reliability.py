@@ -229,6 +229,41 @@ def test_enkf_with_a_constant_observation_is_not_a_linalg_error():
     assert np.all(np.isfinite(xa)) and abs(xa[:, 0].mean() - 1.0) < 0.2
 
 
+
+# the pass-through is LearnedFilter's (SIF-ODE and SBF share it; SBF would cost 15 s here); KRF has its own part
+@pytest.mark.parametrize("name", ["otf", "krf", "fmf", "sif-sde"])
+def test_a_state_coordinate_without_spread_keeps_its_value_and_is_no_divergence(name):
+    """A state coordinate that no particle varies (a fixed parameter carried in the state) has a
+    point-mass prior, so its posterior is the same point. Before, the networks moved it by their
+    untrained displacement (KRF over 0.5 units) and the range check, whose scale there is ~0,
+    called every learned analysis diverged. The other coordinates must still be updated."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((200, 3))
+    x[:, 1] = 2.0
+    y = x[:, [0, 2]] + 0.3 * rng.standard_normal((200, 2))
+    flt = gf.filters.make(name, seed=0, spinup_iters=200, online_iters=4)
+    for _ in range(2):   # the spin-up and one warm-started step
+        xa = flt.assimilate(x, y, [1.5, -1.0])
+    assert np.all(xa[:, 1] == 2.0)
+    # the free coordinates' exact posterior: means 1.5 / 1.09 = 1.38 and -0.92, std 0.3 / √1.09 = 0.29
+    # (KRF with the fixed coordinate in its likelihood gave x₁ a mean of 3.9 at 1000 spin-up iterations)
+    np.testing.assert_allclose(xa[:, [0, 2]].mean(0), [1.376, -0.917], atol=0.3)
+    np.testing.assert_allclose(xa[:, [0, 2]].std(0), 0.287, atol=0.12)
+
+
+@pytest.mark.parametrize("name", ["otf", "krf", "fmf"])
+def test_an_observation_coordinate_without_spread_is_ignored(name):
+    """A simulated observation that every particle predicts alike tells the pairs nothing about x, so
+    the analysis must not depend on its realised value. Before, the standardised observation was
+    (y_obs - c) / 1: a value no training pair had, fed to the networks as a condition (an
+    extrapolation that moved the whole ensemble)."""
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((200, 2))
+    y = np.column_stack([x[:, 0] + 0.3 * rng.standard_normal(200), np.full(200, 3.0)])
+    runs = [gf.filters.make(name, seed=0, spinup_iters=20).assimilate(x, y, [1.0, y_fixed])
+            for y_fixed in (3.0, 40.0)]
+    np.testing.assert_array_equal(runs[0], runs[1])
+
 # -- 6, 7. every record written as its run ends; failed runs too; no phantom paths ----------------------
 class _Interrupt(gf.filters.Filter):
     name = "interrupt"

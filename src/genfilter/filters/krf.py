@@ -181,10 +181,25 @@ class KRF(LearnedFilter):
         r = x.double() - y.double() @ self.K.T
         return torch.linalg.solve_triangular(self.L, r.T, upper=False).T
 
+    def _fill_fixed(self, w: torch.Tensor) -> torch.Tensor:
+        """``w`` with each coordinate that has no spread in the forecast (``fixed_x``) replaced by a standard
+        normal placeholder, the same draws in the fit and the transport of one step. The likelihood of a
+        point mass is unbounded (the fit drives that component's slope to infinity and wrecks the shared
+        trunk: a 3-D Gaussian problem with one fixed coordinate gave x₁ an analysis mean of 3.9 at 1000 spin-up
+        iterations, for an exact 1.38); an independent
+        placeholder is fitted as such, and the analysis gives the fixed coordinate back its value."""
+        fixed = getattr(self, "fixed_x", None)
+        if fixed is None or not bool(fixed.any()):
+            return w
+        gen = torch.Generator(device=self.device).manual_seed(self.seed * 1_000_003 + self.step)
+        w = w.clone()
+        w[:, fixed] = torch.randn((w.shape[0], int(fixed.sum())), generator=gen, device=self.device).to(w.dtype)
+        return w
+
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p = self.params
         self._affine(x, y)
-        w = self._whiten(x, y).to(x.dtype)
+        w = self._fill_fixed(self._whiten(x, y).to(x.dtype))
         split = self.holdout_split(x.shape[0], spinup)
         stop = None
         if split is not None:   # held-out negative log-likelihood of the unsmoothed pairs
@@ -220,7 +235,7 @@ class KRF(LearnedFilter):
         """``x_a = K y_obs + L S(., y_obs)^{-1}(S(w, Y))``, ``w = L^{-1}(X - K Y)`` (paper ``eq:KRFcomposed``)."""
         p = self.params
         self.net.eval()
-        w = self._whiten(x, y)
+        w = self._fill_fixed(self._whiten(x, y))
         c, u, a = self.net.context(w, y)
         val, _ = self.net.integral(u, a, w.to(u.dtype), derivative=False)  # float32: z is only the target
         z = (c + val).double()

@@ -304,26 +304,39 @@ def level_rate(filter_cls, base: Params) -> dict[str, Any]:
 
 
 class Standardizer:
-    """Per-coordinate affine standardisation of x and y by ensemble statistics."""
+    """Per-coordinate affine standardisation of x and y by ensemble statistics.
+
+    A coordinate with no spread in the ensemble (a fixed parameter in the state, an observation that
+    every particle predicts alike) is *degenerate*: ``fixed_x`` / ``fixed_y`` mark them. Its scale is
+    1, and a degenerate observation coordinate maps to 0 for the realised observation too, so a
+    network never conditions on a value that no training pair had (the pairs carry no information
+    on how x depends on it)."""
 
     def __init__(self, x: np.ndarray, y: np.ndarray) -> None:
-        self.mx, self.sx = x.mean(axis=0), _safe_std(x)
-        self.my, self.sy = y.mean(axis=0), _safe_std(y)
+        self.mx, self.sx, self.fixed_x = x.mean(axis=0), *_safe_std(x)
+        self.my, self.sy, self.fixed_y = y.mean(axis=0), *_safe_std(y)
 
     def x(self, x: np.ndarray) -> np.ndarray:
         return (x - self.mx) / self.sx
 
     def y(self, y: np.ndarray) -> np.ndarray:
-        return (y - self.my) / self.sy
+        return np.where(self.fixed_y, 0.0, (y - self.my) / self.sy)
 
     def x_inverse(self, z: np.ndarray) -> np.ndarray:
         return self.mx + self.sx * z
 
 
-def _safe_std(a: np.ndarray) -> np.ndarray:
+def _fixed_columns(a: np.ndarray) -> np.ndarray:
+    """The mask of the columns of ``a`` without spread (as :class:`Standardizer` judges them)."""
+    return _safe_std(a)[1]
+
+
+def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's std (1 where it has none) and the mask of the columns without spread."""
     s = a.std(axis=0)
     scale = max(float(np.max(s)), 1.0)
-    return np.where(s > 1e-12 * scale, s, 1.0)
+    fixed = s <= 1e-12 * scale
+    return np.where(fixed, 1.0, s), fixed
 
 
 class LearnedFilter(Filter):
@@ -410,9 +423,11 @@ class LearnedFilter(Filter):
             self.decorrelated = False if respun else self._decide_decorrelation(x, y)
         p = self.params
         gain = ensemble_gain(x, y) if self.decorrelated else None
+        x_forecast = x
         if gain is not None:
             x = x - y @ gain.T
         std = Standardizer(x, y)
+        self.fixed_x = torch.as_tensor(std.fixed_x, device=self.device)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
         iters = p.spinup_iters if spinup else p.online_iters
         key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None
@@ -449,7 +464,14 @@ class LearnedFilter(Filter):
         if respun:
             self.info["respun"] = True
         xa = std.x_inverse(out)
-        return xa if gain is None else xa + y_obs @ gain.T
+        if gain is not None:
+            xa = xa + y_obs @ gain.T
+        # A coordinate without spread in the forecast has a point-mass prior, and so a point-mass
+        # posterior at the same value: the networks' displacement there is noise (KRF spread a fixed
+        # coordinate over 0.5 units, and the range check rightly called every learned analysis diverged).
+        fixed = _fixed_columns(x_forecast)
+        xa[:, fixed] = x_forecast[:, fixed]
+        return xa
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
         """``decorrelate`` as given, or for "auto" whether the first pairs look jointly Gaussian."""
