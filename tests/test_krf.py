@@ -213,6 +213,30 @@ def test_inversion_beyond_training_range_continues_linearly_not_flat():
     np.testing.assert_allclose(steep[:, 0].numpy(), z[:, 0].numpy() / 5.0, atol=1e-6)
 
 
+def test_later_components_are_conditioned_on_the_clamped_tail_root():
+    """Catches conditioners evaluated outside the data: when the tail continuation puts a particle's
+    x_1 beyond its training range, x_2's map must be solved given x_1 clamped to that range (the
+    root itself is kept), not given the far x_1, where the trunk extrapolates (Lorenz-63, N = 100,
+    seed 28: such roots made the later coordinates land 11 forecast std beyond the data)."""
+    net = _random_map(n=2, m=1, seed=3)
+    y = torch.zeros(1, 1, dtype=torch.float64)
+    with torch.no_grad():   # targets whose plain roots are x_1 = -2, 0.1, 2
+        z, _ = net(torch.tensor([[-2.0, 0.7], [0.1, -0.4], [2.0, 1.1]], dtype=torch.float64), y)
+    lo, hi = torch.tensor([-0.5, -5.0]), torch.tensor([0.5, 5.0])
+    xa, diag = net.invert(z, y, bounds=(lo, hi), tail_slope=1.0)
+    assert diag["tail_particles"][0] == 2   # particles 0 and 2 leave x_1's range
+    inside = xa.clone()
+    inside[:, 0] = xa[:, 0].clamp(-0.5, 0.5)
+    with torch.no_grad():
+        s_clamped, _ = net(inside, y)
+        s_far, _ = net(xa, y)
+    np.testing.assert_allclose(s_clamped[:, 1].numpy(), z[:, 1].numpy(), atol=1e-6)
+    assert float((s_far[[0, 2], 1] - z[[0, 2], 1]).abs().min()) > 1e-3   # the case differs
+    free, _ = net.invert(z, y)   # without bounds: no clamp, the plain inverse
+    with torch.no_grad():
+        np.testing.assert_allclose(net(free, y)[0].numpy(), z.numpy(), atol=1e-6)
+
+
 @pytest.mark.benchmark
 def test_quadratic_first_analysis_has_no_far_outliers():
     """Catches the quadratic dim-4 failure: at the first analysis (seed 0, shipped defaults) the

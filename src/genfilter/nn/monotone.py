@@ -54,7 +54,12 @@ further out than the learned root; roots inside the range are unchanged. With ``
 continuation is solved for ``z_k`` limited to ``[-tail_z, tail_z]``: a target far out in the
 reference's tail (``|z_k| = 16`` to ``570`` seen, where ``S(X^i, Y^i)`` was evaluated at an
 isolated forecast particle) then lands at most where ``z_k = +-tail_z`` would, instead of
-``|z_k|`` units beyond the data.
+``|z_k|`` units beyond the data. And the later components' conditioners see each recovered
+``x_<k`` clamped into the training box: a root that the continuation put beyond the data is kept
+as the analysis, but ``S_k`` is not evaluated at inputs it never saw (Lorenz-63, N = 100, seed 28:
+the continuation put 7 of 100 particles beyond the range of x₁ at step 3, x₂'s and x₃'s maps then
+extrapolated in x₁, and 4 particles landed 11 forecast std below x₃'s range, a divergence; seeds 0–39,
+mean aa-SW2 3.93 against 4.07 with that seed left out, −0.19 ± 0.14 per seed).
 """
 from __future__ import annotations
 
@@ -183,8 +188,12 @@ class MonotoneTriangularMap(nn.Module):
         xa = torch.zeros(N, self.n, dtype=torch.float32, device=z.device)
         xa64 = torch.zeros(N, self.n, dtype=dt, device=z.device)
         iters, walks, tails, capped, worst = [], [], [], [], 0.0
+        box = None if bounds is None else (bounds[0].to(torch.float32), bounds[1].to(torch.float32))
         for k in range(self.n):
-            c, u, a = self.context(xa, y, k)
+            # the conditioners see the recovered coordinates inside the training box: a root that the tail
+            # continuation put beyond it must not make the next components extrapolate in their inputs
+            cond = xa if box is None else torch.maximum(torch.minimum(xa, box[1]), box[0])
+            c, u, a = self.context(cond, y, k)
             zk = z[:, k] - c.to(dt)
             x0 = torch.zeros_like(zk) if x_init is None else x_init[:, k].to(dt)
             xi, info = self._invert_1d(u, a, zk, x0, max_iter, tol, k)
