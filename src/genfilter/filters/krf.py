@@ -182,11 +182,12 @@ class KRF(LearnedFilter):
         return torch.linalg.solve_triangular(self.L, r.T, upper=False).T
 
     def _fill_fixed(self, w: torch.Tensor) -> torch.Tensor:
-        """``w`` with each coordinate that has no spread in the forecast (``fixed_x``) replaced by a standard
-        normal placeholder, the same draws in the fit and the transport of one step. The likelihood of a
-        point mass is unbounded (the fit drives that component's slope to infinity and wrecks the shared
-        trunk: a 3-D Gaussian problem with one fixed coordinate gave x₁ an analysis mean of 3.9 at 1000 spin-up
-        iterations, for an exact 1.38); an independent
+        """``w`` with each coordinate that has no spread in the forecast (``fixed_x``) replaced by a
+        standard normal placeholder, the same draws in the fit and the transport of one step.
+
+        The likelihood of a point mass is unbounded: the fit drives that component's slope to infinity
+        and wrecks the shared trunk (a 3-D Gaussian problem with one fixed coordinate gave x₁ an
+        analysis mean of 3.9 at 1000 spin-up iterations, for an exact 1.38). An independent
         placeholder is fitted as such, and the analysis gives the fixed coordinate back its value."""
         fixed = getattr(self, "fixed_x", None)
         if fixed is None or not bool(fixed.any()):

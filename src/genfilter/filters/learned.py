@@ -326,11 +326,6 @@ class Standardizer:
         return self.mx + self.sx * z
 
 
-def _fixed_columns(a: np.ndarray) -> np.ndarray:
-    """The mask of the columns of ``a`` without spread (as :class:`Standardizer` judges them)."""
-    return _safe_std(a)[1]
-
-
 def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each column's std (1 where it has none) and the mask of the columns without spread."""
     s = a.std(axis=0)
@@ -469,7 +464,7 @@ class LearnedFilter(Filter):
         # A coordinate without spread in the forecast has a point-mass prior, and so a point-mass
         # posterior at the same value: the networks' displacement there is noise (KRF spread a fixed
         # coordinate over 0.5 units, and the range check rightly called every learned analysis diverged).
-        fixed = _fixed_columns(x_forecast)
+        fixed = _safe_std(x_forecast)[1]
         xa[:, fixed] = x_forecast[:, fixed]
         return xa
 

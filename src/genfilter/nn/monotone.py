@@ -58,8 +58,9 @@ isolated forecast particle) then lands at most where ``z_k = +-tail_z`` would, i
 ``x_<k`` clamped into the training box: a root that the continuation put beyond the data is kept
 as the analysis, but ``S_k`` is not evaluated at inputs it never saw (Lorenz-63, N = 100, seed 28:
 the continuation put 7 of 100 particles beyond the range of x₁ at step 3, x₂'s and x₃'s maps then
-extrapolated in x₁, and 4 particles landed 11 forecast std below x₃'s range, a divergence; seeds 0–39,
-mean aa-SW2 3.93 against 4.07 with that seed left out, −0.19 ± 0.14 per seed).
+extrapolated in x₁, and 4 particles landed 11 forecast std below x₃'s range, a divergence; over seeds
+0–39 mean aa-SW2 3.93 with every seed finished, against 4.07 on the 39 the former code finished,
+−0.19 ± 0.14 per seed).
 """
 from __future__ import annotations
 
