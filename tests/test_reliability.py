@@ -229,7 +229,6 @@ def test_enkf_with_a_constant_observation_is_not_a_linalg_error():
     assert np.all(np.isfinite(xa)) and abs(xa[:, 0].mean() - 1.0) < 0.2
 
 
-
 # the pass-through is LearnedFilter's (SIF-ODE and SBF share it; SBF would cost 15 s here); KRF has its own part
 @pytest.mark.parametrize("name", ["otf", "krf", "fmf", "sif-sde"])
 def test_a_state_coordinate_without_spread_keeps_its_value_and_is_no_divergence(name):
@@ -263,6 +262,7 @@ def test_an_observation_coordinate_without_spread_is_ignored(name):
     runs = [gf.filters.make(name, seed=0, spinup_iters=20).assimilate(x, y, [1.0, y_fixed])
             for y_fixed in (3.0, 40.0)]
     np.testing.assert_array_equal(runs[0], runs[1])
+
 
 # -- 6, 7. every record written as its run ends; failed runs too; no phantom paths ----------------------
 class _Interrupt(gf.filters.Filter):

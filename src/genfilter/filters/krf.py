@@ -189,7 +189,7 @@ class KRF(LearnedFilter):
         and wrecks the shared trunk (a 3-D Gaussian problem with one fixed coordinate gave x₁ an
         analysis mean of 3.9 at 1000 spin-up iterations, for an exact 1.38). An independent
         placeholder is fitted as such, and the analysis gives the fixed coordinate back its value."""
-        fixed = getattr(self, "fixed_x", None)
+        fixed = self.fixed_x
         if fixed is None or not bool(fixed.any()):
             return w
         gen = torch.Generator(device=self.device).manual_seed(self.seed * 1_000_003 + self.step)

@@ -401,6 +401,7 @@ class LearnedFilter(Filter):
         self.dims: tuple[int, int] | None = None
         self.decorrelated: bool | None = None   # decided at the first analysis (_decide_decorrelation)
         self.gaussianity: GaussianityTest | None = None
+        self.fixed_x: torch.Tensor | None = None   # this step's coordinates without spread (Standardizer)
 
     def tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.device)
