@@ -264,6 +264,25 @@ def test_an_observation_coordinate_without_spread_is_ignored(name):
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+@pytest.mark.parametrize("name", ["otf", "krf", "fmf"])
+def test_a_noise_free_observation_fixes_its_coordinate_at_the_observed_value(name):
+    """y_0 = x_0 exactly (a noise-free observation), y_1 = x_1 + noise, x_2 unobserved: the posterior
+    of x_0 is the point mass at y_obs[0]. Before, the networks gave it 0.41 (OTF), 0.38 (FMF) and 0.08
+    (KRF) of its prior std, since neither the decorrelation ("auto" does not decorrelate a joint whose
+    covariance is singular) nor the networks' smoothing can represent a conditional without spread. The
+    other coordinates must still be updated: x_1's exact posterior has mean -0.4 / 1.25 = -0.32 and std
+    √0.2 = 0.45; x_2, independent of y, keeps its N(0, 1.5²)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((1000, 3)) * [2.0, 1.0, 1.5]
+    y = np.column_stack([x[:, 0], x[:, 1] + 0.5 * rng.standard_normal(1000)])
+    flt = gf.filters.make(name, seed=0, spinup_iters=500 if name == "krf" else 100, online_iters=4)  # KRF's x_1 needs it
+    for _ in range(2):   # the spin-up and one warm-started step
+        xa = flt.assimilate(x, y, [1.3, -0.4])
+    np.testing.assert_allclose(xa[:, 0], 1.3, atol=1e-6)
+    assert abs(xa[:, 1].mean() + 0.32) < 0.15 and 0.3 < xa[:, 1].std() < 0.65
+    assert abs(xa[:, 2].mean()) < 0.3 and 1.1 < xa[:, 2].std() < 1.9
+
+
 # -- 6, 7. every record written as its run ends; failed runs too; no phantom paths ----------------------
 class _Interrupt(gf.filters.Filter):
     name = "interrupt"

@@ -334,6 +334,30 @@ def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(fixed, 1.0, s), fixed
 
 
+# A state coordinate whose regression residual on y has at most this share of its own spread is taken as
+# determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
+DETERMINED_RESIDUAL = 1e-6
+
+
+def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.ndarray,
+                     gain: np.ndarray | None = None) -> None:
+    """Set, in place, the analysis of each coordinate that the ensemble makes an affine function of y.
+
+    There ``x_k = (K y)_k + u_k`` with u_k (nearly) the same for every particle (a noise-free linear
+    observation of x_k, or of x_k plus observed terms), so the posterior is the point mass at
+    ``(K y_obs)_k + u_k``. The networks cannot represent a conditional without spread: with y_0 = x_0
+    exactly (N = 1000) OTF's analysis of x_0 had 0.41 of its prior std, FMF's 0.38, SBF's 0.48, KRF's
+    0.08, where the EnKF's is exact. Each particle keeps its own residual u_k, so a residual of tiny spread
+    keeps it."""
+    spread = x.std(axis=0)
+    if gain is None:
+        gain = ensemble_gain(x, y)
+    resid = x - y @ gain.T
+    determined = (resid.std(axis=0) <= DETERMINED_RESIDUAL * spread) & (spread > 0)
+    if np.any(determined):
+        xa[:, determined] = resid[:, determined] + (y_obs @ gain.T)[determined]
+
+
 class LearnedFilter(Filter):
     """Base class of OTF, KRF, FMF, SIF and SBF (see the module docstring)."""
 
@@ -467,6 +491,7 @@ class LearnedFilter(Filter):
         # coordinate over 0.5 units, and the range check rightly called every learned analysis diverged).
         fixed = _safe_std(x_forecast)[1]
         xa[:, fixed] = x_forecast[:, fixed]
+        _keep_determined(xa, x_forecast, y, y_obs, gain)
         return xa
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
