@@ -283,6 +283,17 @@ def test_a_noise_free_observation_fixes_its_coordinate_at_the_observed_value(nam
     assert abs(xa[:, 2].mean()) < 0.3 and 1.1 < xa[:, 2].std() < 1.9
 
 
+def test_few_particles_for_many_observations_are_not_taken_as_noise_free():
+    """With N <= m + 1 the in-sample regression of x on y is exact for every coordinate, so every
+    residual vanishes; the noise-free rule above must not read that as a point-mass posterior (a first
+    form of it collapsed all of N = 8, m = 10 to one point)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((8, 3))
+    y = np.hstack([x, x]) @ rng.standard_normal((6, 10)) + 0.5 * rng.standard_normal((8, 10))
+    xa = gf.filters.make("fmf", seed=0, spinup_iters=20).assimilate(x, y, y[0] + 0.1)
+    assert np.all(xa.std(axis=0) > 0.05)
+
+
 # -- 6, 7. every record written as its run ends; failed runs too; no phantom paths ----------------------
 class _Interrupt(gf.filters.Filter):
     name = "interrupt"
