@@ -174,6 +174,28 @@ def test_sweep_figure_one_line_per_filter_and_the_mean_floor(tmp_path):
     assert not _gid(ax, "ring")
 
 
+def test_a_sweep_at_one_size_is_drawn_as_a_ranking(tmp_path):
+    """A study at a single x (Lorenz-63 at N = 100 only): the filters ranked by error, best on top,
+    each a dot with horizontal error bars in its colour, the mean floor a dashed vertical line, and the
+    size in the title. Lines through one point stacked every marker under the legend (catches that
+    form, a ranking in another order, or a floor from one filter's row)."""
+    rows = [{"filter": name, "n_particles": 100, "error": err, "error_sem": 0.1, "floor": fl, "seeds": 40}
+            for name, err, fl in (("enkf", 5.0, 1.5), ("otf", 3.3, 1.6), ("krf", 3.9, 1.55))]
+    png, fig = plots.sweep_figure(rows, tmp_path / "one.png", x="n_particles", xlabel="ensemble size N",
+                                  logx=True, return_figure=True)
+    _files_ok(png)
+    (ax,) = fig.axes
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["otf", "krf", "enkf"]
+    assert ax.yaxis_inverted() and ax.get_xlabel().startswith("aa-SW2")
+    otf = _gid(ax, "filter:otf")[0]
+    assert to_hex(otf.get_color()) == plots.PALETTE["otf"]
+    np.testing.assert_allclose([otf.get_xdata()[0], otf.get_ydata()[0]], [3.3, 0])
+    assert sum(c.has_xerr for c in ax.containers) == 3
+    (floor,) = _gid(ax, "floor")
+    np.testing.assert_allclose(floor.get_xdata(), [1.55, 1.55])
+    assert "ensemble size N = 100" in ax.get_title() and "40 seed" in ax.get_title()
+
+
 def test_sweep_ring_marks_the_budget_level_zero_rows(tmp_path):
     """Budget sweep: x is the measured seconds per step (never 0), and the ring goes around each
     filter's level-0 row (catches ringing x == 0, which rings nothing here, or ringing every point)."""

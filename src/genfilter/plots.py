@@ -306,6 +306,8 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, x: str,
     good = [r for r in rows if drawable(r)]
     if skipped:
         warnings.warn(f"sweep_figure: skipped {len(skipped)} point(s): " + "; ".join(skipped), stacklevel=2)
+    if len({_num(r[x]) for r in good}) == 1 and not ring_zero:
+        return _ranking_figure(good, rows, path, x=x, xlabel=xlabel, title=title, return_figure=return_figure)
     fig = _figure(figsize=(4.6, 3.6))
     ax = fig.subplots()
     ringed = False
@@ -353,6 +355,40 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, x: str,
     last = ("sampling floor", "no online refinement")   # filters first, in palette order
     pairs = sorted(zip(handles, labels), key=lambda hl: hl[1] in last)
     ax.legend([h for h, _ in pairs], [lab for _, lab in pairs], fontsize=7, ncol=2)
+    return _save(fig, path, return_figure)
+
+
+def _ranking_figure(good: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[str, Any]], path: str | Path, *,
+                    x: str, xlabel: str, title: str | None, return_figure: bool):
+    """A sweep with one x value (a study at a single size): the filters ranked by their error, best on top,
+    with horizontal error bars (standard error over seeds) and the mean floor as a dashed vertical line.
+    Lines through one point would only stack markers under the legend."""
+    value = _num(good[0][x]) if good else float("nan")
+    mean: dict[str, list[float]] = {}
+    for r in good:
+        mean.setdefault(r["filter"], []).append(_num(r["error"]))
+    order = sorted(mean, key=lambda name: float(np.mean(mean[name])))
+    fig = _figure(figsize=(4.6, 0.9 + 0.32 * max(1, len(order))))
+    ax = fig.subplots()
+    for i, name in enumerate(order):
+        mine = [r for r in good if r["filter"] == name]
+        err = float(np.mean([_num(r["error"]) for r in mine]))
+        sem = _num(mine[0].get("error_sem")) if len(mine) == 1 else float(np.std([_num(r["error"]) for r in mine]))
+        cont = ax.errorbar([err], [i], xerr=[[sem if np.isfinite(sem) else 0.0]] * 2, color=filter_color(name),
+                           marker="o", ms=5, lw=1.3, capsize=2, ls="none", label=name)
+        cont.lines[0].set_gid(f"filter:{name}")
+    floors = [_num(r.get("floor")) for r in rows if np.isfinite(_num(r.get("floor")))]
+    if floors:
+        ax.axvline(float(np.mean(floors)), color="k", ls="--", lw=1.0, label="sampling floor", gid="floor")
+        ax.legend(handles=[ax.get_lines()[-1]], fontsize=7, loc="upper right")   # the best, top, lie left
+    ax.set_yticks(range(len(order)), order)
+    ax.invert_yaxis()   # best on top
+    ax.set_xlim(left=0.0)
+    ax.set_xlabel("aa-SW2 (time average)")
+    seeds = sorted({int(r["seeds"]) for r in good if np.isfinite(_num(r.get("seeds")))})
+    head = title or (f"mean ± s.e. over {'/'.join(map(str, seeds))} seed(s)" if seeds else "")
+    where = f"{xlabel} = {value:g}"
+    ax.set_title(f"{head}\n{where}" if head else where, fontsize=9)
     return _save(fig, path, return_figure)
 
 
