@@ -267,8 +267,8 @@ def test_an_observation_coordinate_without_spread_is_ignored(name):
 @pytest.mark.parametrize("name", ["otf", "krf", "fmf"])
 def test_a_noise_free_observation_fixes_its_coordinate_at_the_observed_value(name):
     """y_0 = x_0 exactly (a noise-free observation), y_1 = x_1 + noise, x_2 unobserved: the posterior
-    of x_0 is the point mass at y_obs[0]. Before, the networks gave it 0.41 (OTF), 0.38 (FMF) and 0.08
-    (KRF) of its prior std, since neither the decorrelation ("auto" does not decorrelate a joint whose
+    of x_0 is the point mass at y_obs[0]. Before, the networks gave it a std of 0.41 (OTF), 0.38 (FMF) and
+    0.08 (KRF), its prior's being 2, since neither the decorrelation ("auto" does not decorrelate a joint whose
     covariance is singular) nor the networks' smoothing can represent a conditional without spread. The
     other coordinates must still be updated: x_1's exact posterior has mean -0.4 / 1.25 = -0.32 and std
     √0.2 = 0.45; x_2, independent of y, keeps its N(0, 1.5²)."""

@@ -346,8 +346,8 @@ def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.nda
     There ``x_k = (K y)_k + u_k`` with u_k (nearly) the same for every particle (a noise-free linear
     observation of x_k, or of x_k plus observed terms), so the posterior is the point mass at
     ``(K y_obs)_k + u_k``. The networks cannot represent a conditional without spread: with y_0 = x_0
-    exactly (N = 1000) OTF's analysis of x_0 had 0.41 of its prior std, FMF's 0.38, SBF's 0.48, KRF's
-    0.08, where the EnKF's is exact. Each particle keeps its own residual u_k, so a residual of tiny spread
+    exactly (N = 1000, x_0's prior std 2) OTF's analysis of x_0 had a std of 0.41, FMF's 0.38, SBF's 0.48,
+    KRF's 0.08, where the EnKF's is exact. Each particle keeps its own residual u_k, so a residual of tiny spread
     keeps it. With no more particles than m + 1 the regression fits every coordinate exactly in the sample
     (N = 8, m = 10 left every residual at 10⁻⁸), which says nothing, so nothing is set there."""
     if x.shape[0] <= y.shape[1] + 1:
