@@ -363,24 +363,24 @@ def _ranking_figure(good: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[st
     """A sweep with one x value (a study at a single size): the filters ranked by their error, best on top,
     with horizontal error bars (standard error over seeds) and the mean floor as a dashed vertical line.
     Lines through one point would only stack markers under the legend."""
-    value = _num(good[0][x]) if good else float("nan")
-    mean: dict[str, list[float]] = {}
+    value = _num(good[0][x])   # the caller's one x value
+    by_filter: dict[str, list[Mapping[str, Any]]] = {}
     for r in good:
-        mean.setdefault(r["filter"], []).append(_num(r["error"]))
-    order = sorted(mean, key=lambda name: float(np.mean(mean[name])))
+        by_filter.setdefault(r["filter"], []).append(r)
+    errors = {name: [_num(r["error"]) for r in mine] for name, mine in by_filter.items()}
+    order = sorted(by_filter, key=lambda name: float(np.mean(errors[name])))
     fig = _figure(figsize=(4.6, 0.9 + 0.32 * max(1, len(order))))
     ax = fig.subplots()
     for i, name in enumerate(order):
-        mine = [r for r in good if r["filter"] == name]
-        err = float(np.mean([_num(r["error"]) for r in mine]))
-        sem = _num(mine[0].get("error_sem")) if len(mine) == 1 else float(np.std([_num(r["error"]) for r in mine]))
-        cont = ax.errorbar([err], [i], xerr=[[sem if np.isfinite(sem) else 0.0]] * 2, color=filter_color(name),
-                           marker="o", ms=5, lw=1.3, capsize=2, ls="none", label=name)
+        mine = by_filter[name]
+        sem = _num(mine[0].get("error_sem")) if len(mine) == 1 else float(np.std(errors[name]))
+        cont = ax.errorbar([float(np.mean(errors[name]))], [i], xerr=[[sem if np.isfinite(sem) else 0.0]] * 2,
+                           color=filter_color(name), marker="o", ms=5, lw=1.3, capsize=2, ls="none", label=name)
         cont.lines[0].set_gid(f"filter:{name}")
     floors = [_num(r.get("floor")) for r in rows if np.isfinite(_num(r.get("floor")))]
     if floors:
-        ax.axvline(float(np.mean(floors)), color="k", ls="--", lw=1.0, label="sampling floor", gid="floor")
-        ax.legend(handles=[ax.get_lines()[-1]], fontsize=7, loc="upper right")   # the best, top, lie left
+        floor = ax.axvline(float(np.mean(floors)), color="k", ls="--", lw=1.0, label="sampling floor", gid="floor")
+        ax.legend(handles=[floor], fontsize=7, loc="upper right")   # the best, on top, lie to the left
     ax.set_yticks(range(len(order)), order)
     ax.invert_yaxis()   # best on top
     ax.set_xlim(left=0.0)
