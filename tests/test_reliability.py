@@ -283,6 +283,22 @@ def test_a_noise_free_observation_fixes_its_coordinate_at_the_observed_value(nam
     assert abs(xa[:, 2].mean()) < 0.3 and 1.1 < xa[:, 2].std() < 1.9
 
 
+@pytest.mark.parametrize("name", ["otf", "krf", "sif-sde"])
+def test_a_conserved_combination_of_coordinates_stays_conserved(name):
+    """x_2 = x_0 + x_1 in every particle (a linear conservation law: no coordinate lacks spread, one
+    combination does), y = x_0 + noise. The posterior keeps x_2 - x_0 - x_1 = 0 in every particle; before,
+    the networks broke it by a std of 0.004 (KRF) to 0.12 (SIF-SDE). The update itself must stand: x_0's exact
+    posterior has mean 1.5 / 1.09 = 1.38 and std 0.29, and x_1, independent of y, keeps its N(0, 1)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((1000, 3))
+    x[:, 2] = x[:, 0] + x[:, 1]
+    y = x[:, :1] + 0.3 * rng.standard_normal((1000, 1))
+    xa = gf.filters.make(name, seed=0, spinup_iters=200).assimilate(x, y, [1.5])
+    np.testing.assert_allclose(xa[:, 2] - xa[:, 0] - xa[:, 1], 0.0, atol=1e-9)
+    assert abs(xa[:, 0].mean() - 1.38) < 0.1 and 0.2 < xa[:, 0].std() < 0.45
+    assert abs(xa[:, 1].mean()) < 0.15 and 0.75 < xa[:, 1].std() < 1.2
+
+
 def test_few_particles_for_many_observations_are_not_taken_as_noise_free():
     """With N <= m + 1 the in-sample regression of x on y is exact for every coordinate, so every
     residual vanishes; the noise-free rule above must not read that as a point-mass posterior (a first

@@ -337,11 +337,14 @@ def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # A state coordinate whose regression residual on y has at most this share of its own spread is taken as
 # determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
 DETERMINED_RESIDUAL = 1e-6
+# The largest state dimension for which combinations of coordinates are checked too (_keep_determined).
+MAX_COMBINATION_DIM = 2048
 
 
 def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.ndarray,
                      gain: np.ndarray | None = None) -> None:
-    """Set, in place, the analysis of each coordinate that the ensemble makes an affine function of y.
+    """Set, in place, the analysis of each coordinate, and of each linear combination of coordinates, that
+    the ensemble makes an affine function of y.
 
     There ``x_k = (K y)_k + u_k`` with u_k (nearly) the same for every particle (a noise-free linear
     observation of x_k, or of x_k plus observed terms), so the posterior is the point mass at
@@ -349,16 +352,36 @@ def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.nda
     exactly (N = 1000, x_0's prior std 2) OTF's analysis of x_0 had a std of 0.41, FMF's 0.38, SBF's 0.48,
     KRF's 0.08, where the EnKF's is exact. Each particle keeps its own residual u_k, so a residual of tiny spread
     keeps it. With no more particles than m + 1 the regression fits every coordinate exactly in the sample
-    (N = 8, m = 10 left every residual at 10⁻⁸), which says nothing, so nothing is set there."""
-    if x.shape[0] <= y.shape[1] + 1:
+    (N = 8, m = 10 left every residual at 10⁻⁸), which says nothing, so nothing is set there.
+
+    The same holds for a combination c·x whose residual has no spread: a conserved quantity of the model
+    (x_2 = x_0 + x_1 in every particle, so c·K = 0) or a noise-free observation of a sum. Each particle's
+    analysis is moved, by the shortest step in units of each coordinate's spread, onto the value its forecast
+    gives that combination (before, x_2 − x_0 − x_1 came out with a std of 0.004 (KRF) to 0.12 (SIF-SDE) where
+    it is 0 in every particle). This needs more particles than n + m + 1, or the sample alone leaves
+    directions without spread, and at most ``MAX_COMBINATION_DIM`` coordinates (an n × n eigenproblem per step)."""
+    n_particles, dim_x = x.shape
+    if n_particles <= y.shape[1] + 1:
         return
     spread = x.std(axis=0)
     if gain is None:
         gain = ensemble_gain(x, y)
     resid = x - y @ gain.T
+    target = resid + y_obs @ gain.T   # each particle's analysis along a direction its residual fixes
     determined = (resid.std(axis=0) <= DETERMINED_RESIDUAL * spread) & (spread > 0)
     if np.any(determined):
-        xa[:, determined] = resid[:, determined] + (y_obs @ gain.T)[determined]
+        xa[:, determined] = target[:, determined]
+    if n_particles <= dim_x + y.shape[1] + 1 or dim_x > MAX_COMBINATION_DIM:
+        return
+    scale = np.where(spread > 0, spread, 1.0)
+    r = (resid - resid.mean(axis=0)) / scale
+    variance, directions = np.linalg.eigh(r.T @ r / n_particles)
+    null = directions[:, variance <= DETERMINED_RESIDUAL ** 2]
+    if null.shape[1] == 0:
+        return
+    xs = xa / scale
+    xs += ((target / scale - xs) @ null) @ null.T
+    xa[:] = xs * scale
 
 
 class LearnedFilter(Filter):
