@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -297,6 +298,25 @@ def test_a_conserved_combination_of_coordinates_stays_conserved(name):
     np.testing.assert_allclose(xa[:, 2] - xa[:, 0] - xa[:, 1], 0.0, atol=1e-9)
     assert abs(xa[:, 0].mean() - 1.38) < 0.1 and 0.2 < xa[:, 0].std() < 0.45
     assert abs(xa[:, 1].mean()) < 0.15 and 0.75 < xa[:, 1].std() < 1.2
+
+
+def test_an_observation_beyond_the_simulated_range_is_recorded_and_warned():
+    """A realised observation outside the range of the simulated ones is where a learned map extrapolates
+    (OTF's analysis mean was 3.44 where the exact one is 4.5: README). The filter says so: ``info`` records how
+    far beyond the range it lies, in spreads of the simulated y, and more than half a spread warns, naming
+    the filter and the step. Inside the range nothing warns."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((300, 2))
+    y = x[:, :1] + 0.3 * rng.standard_normal((300, 1))
+    flt = gf.filters.make("fmf", seed=0, spinup_iters=20, online_iters=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        flt.assimilate(x, y, [0.5])
+    assert flt.info["y_obs_beyond"] == 0.0
+    far = y.max() + 2.0 * y.std()
+    with pytest.warns(gf.filters.ExtrapolationWarning, match=r"filter 'fmf', analysis step 2: .* 2 spreads beyond"):
+        flt.assimilate(x, y, [far])
+    assert abs(flt.info["y_obs_beyond"] - 2.0) < 1e-3
 
 
 def test_few_particles_for_many_observations_are_not_taken_as_noise_free():

@@ -6,7 +6,8 @@ can catch a failed run without catching programming errors.
 """
 from __future__ import annotations
 
-__all__ = ["GenfilterError", "NonFiniteError", "InversionError", "IntegrationError", "DivergenceError", "ModelOutputError"]
+__all__ = ["GenfilterError", "NonFiniteError", "InversionError", "IntegrationError", "DivergenceError", "ModelOutputError",
+           "ExtrapolationWarning"]
 
 
 class GenfilterError(Exception):
@@ -33,3 +34,9 @@ class DivergenceError(GenfilterError, FloatingPointError):
 
 class ModelOutputError(GenfilterError, ValueError):
     """A model function returned an array of the wrong shape, type or with NaN/inf."""
+
+
+class ExtrapolationWarning(UserWarning):
+    """The realised observation lies outside the range of the simulated observations that a learned
+    filter was trained on: its map is then an extrapolation, and some filters barely follow the
+    observation there (README, *Python API*)."""

@@ -11,10 +11,10 @@ import importlib
 from typing import Any
 
 from .._torch import resolve_device
-from ..errors import DivergenceError, InversionError, NonFiniteError
+from ..errors import DivergenceError, ExtrapolationWarning, InversionError, NonFiniteError
 from .base import Filter
 
-__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "make", "register", "available",
+__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "ExtrapolationWarning", "make", "register", "available",
            "get_class", "resolve_device"]
 
 _REGISTRY: dict[str, Any] = {

@@ -27,6 +27,7 @@ import hashlib
 import inspect
 import json
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar, Iterator
@@ -36,6 +37,7 @@ import torch
 
 from .._torch import synchronize
 from .._validate import check_int
+from ..errors import ExtrapolationWarning
 from ..gaussianity import GaussianityTest, gaussianity
 from ..nn.mlp import ACTIVATIONS
 from ..nn.pairs import independent_pairs
@@ -337,6 +339,20 @@ def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # A state coordinate whose regression residual on y has at most this share of its own spread is taken as
 # determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
 DETERMINED_RESIDUAL = 1e-6
+# How far (in spreads of the simulated observations) the realised observation may lie beyond their range
+# before a learned filter warns that its map extrapolates. Static bimodal prior, y = x + noise (N = 2000, the
+# simulated y reach 4.44; exact posterior mean 3.5 at y_obs = 5, 4.5 at 7): OTF gave 2.90 and 3.44, KRF 3.11 and
+# 3.70, SBF 3.15 and 3.65, where FMF (3.40, 4.38) and the interpolants follow the observation.
+EXTRAPOLATION_WARN = 0.5
+
+
+def _beyond_range(y: torch.Tensor, y_obs: torch.Tensor) -> float:
+    """How far ``y_obs`` (1, m) lies outside the per-coordinate range of the pairs' ``y`` (N, m), both
+    standardised, so in units of each coordinate's spread (0 inside)."""
+    lo, hi = y.min(dim=0).values, y.max(dim=0).values
+    return float(torch.clamp(torch.maximum(y_obs[0] - hi, lo - y_obs[0]), min=0.0).max()) if y.shape[1] else 0.0
+
+
 # The largest state dimension for which combinations of coordinates are checked too (_keep_determined).
 MAX_COMBINATION_DIM = 2048
 
@@ -503,8 +519,14 @@ class LearnedFilter(Filter):
         t2 = time.perf_counter()
         out = xa.detach().cpu().double().numpy()  # Filter.assimilate checks finiteness and divergence
         self.standardizer = std
+        beyond = _beyond_range(ys, yo)
         self.info = {"spinup": spinup, "iters": iters, "train_seconds": t1 - t0,
-                     "transport_seconds": t2 - t1, "decorrelated": self.decorrelated, **log, **self.transport_info}
+                     "transport_seconds": t2 - t1, "decorrelated": self.decorrelated, "y_obs_beyond": beyond,
+                     **log, **self.transport_info}
+        if beyond > EXTRAPOLATION_WARN:
+            warnings.warn(f"{self.where()}, analysis step {self.step}: the observation lies {beyond:.2g} spreads beyond "
+                          "the range of the simulated observations; the learned map extrapolates there",
+                          ExtrapolationWarning, stacklevel=3)
         if spinup and self.gaussianity is not None:
             self.info.update({f"gaussianity_{k}": v for k, v in self.gaussianity.as_dict().items()})
         if respun:
