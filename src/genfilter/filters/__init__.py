@@ -14,8 +14,8 @@ from .._torch import resolve_device
 from ..errors import DivergenceError, ExtrapolationWarning, InversionError, NonFiniteError
 from .base import Filter
 
-__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "ExtrapolationWarning", "make", "register", "available",
-           "get_class", "resolve_device"]
+__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "ExtrapolationWarning", "make", "register",
+           "available", "get_class", "resolve_device"]
 
 _REGISTRY: dict[str, Any] = {
     "enkf": "enkf:EnKF",

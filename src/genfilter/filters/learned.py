@@ -339,6 +339,8 @@ def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # A state coordinate whose regression residual on y has at most this share of its own spread is taken as
 # determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
 DETERMINED_RESIDUAL = 1e-6
+# The largest state dimension for which combinations of coordinates are checked too (_keep_determined).
+MAX_COMBINATION_DIM = 2048
 # How far (in spreads of the simulated observations) the realised observation may lie beyond their range
 # before a learned filter warns that its map extrapolates. Static bimodal prior, y = x + noise (N = 2000, the
 # simulated y reach 4.44; exact posterior mean 3.5 at y_obs = 5, 4.5 at 7): OTF gave 2.90 and 3.44, KRF 3.11 and
@@ -351,10 +353,6 @@ def _beyond_range(y: torch.Tensor, y_obs: torch.Tensor) -> float:
     standardised, so in units of each coordinate's spread (0 inside)."""
     lo, hi = y.min(dim=0).values, y.max(dim=0).values
     return float(torch.clamp(torch.maximum(y_obs[0] - hi, lo - y_obs[0]), min=0.0).max()) if y.shape[1] else 0.0
-
-
-# The largest state dimension for which combinations of coordinates are checked too (_keep_determined).
-MAX_COMBINATION_DIM = 2048
 
 
 def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.ndarray,
