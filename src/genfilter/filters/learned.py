@@ -339,7 +339,9 @@ def _safe_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # A state coordinate whose regression residual on y has at most this share of its own spread is taken as
 # determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
 DETERMINED_RESIDUAL = 1e-6
-# The largest state dimension for which combinations of coordinates are checked too (_keep_determined).
+# The largest state dimension for which combinations of coordinates are checked too (_keep_determined). The
+# check costs an N × n² product and an n × n eigenproblem per step; on one BLAS thread +5 ms at n = 40, N = 10^4,
+# +0.15 s at n = 500, N = 10^4, +3.2 s at this bound (n = 2048, N = 4000).
 MAX_COMBINATION_DIM = 2048
 # How far (in spreads of the simulated observations) the realised observation may lie beyond their range
 # before a learned filter warns that its map extrapolates. Static bimodal prior, y = x + noise (N = 2000, the
@@ -373,7 +375,7 @@ def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.nda
     analysis is moved, by the shortest step in units of each coordinate's spread, onto the value its forecast
     gives that combination (before, x_2 − x_0 − x_1 came out with a std of 0.004 (KRF) to 0.12 (SIF-SDE) where
     it is 0 in every particle). This needs more particles than n + m + 1, or the sample alone leaves
-    directions without spread, and at most ``MAX_COMBINATION_DIM`` coordinates (an n × n eigenproblem per step)."""
+    directions without spread, and at most ``MAX_COMBINATION_DIM`` coordinates (its cost: there)."""
     n_particles, dim_x = x.shape
     if n_particles <= y.shape[1] + 1:
         return
