@@ -196,6 +196,24 @@ def test_a_sweep_at_one_size_is_drawn_as_a_ranking(tmp_path):
     assert "ensemble size N = 100" in ax.get_title() and "40 seed" in ax.get_title()
 
 
+def test_a_ranking_of_per_seed_rows_draws_their_standard_error(tmp_path):
+    """Rows of one filter per seed (no aggregated s.e.): the dot is their mean and the bar their standard
+    error, std / sqrt(seeds), as the title says (catches the std drawn under an "s.e." label)."""
+    errs = {"otf": [3.0, 3.4, 3.8, 3.0], "enkf": [5.0, 5.2, 4.6, 5.0]}
+    rows = [{"filter": name, "n_particles": 100, "error": e, "floor": 1.5, "seeds": 1}
+            for name, es in errs.items() for e in es]
+    _, fig = plots.sweep_figure(rows, tmp_path / "seeds.png", x="n_particles", xlabel="ensemble size N",
+                                return_figure=True)
+    (ax,) = fig.axes
+    for container in ax.containers:
+        name = container.lines[0].get_gid().split(":")[1]
+        (segment,) = container.lines[2][0].get_segments()
+        half = 0.5 * (segment[1][0] - segment[0][0])
+        np.testing.assert_allclose(half, np.std(errs[name], ddof=1) / 2.0)
+        np.testing.assert_allclose(container.lines[0].get_xdata()[0], np.mean(errs[name]))
+    assert "s.e." in ax.get_title()
+
+
 def test_sweep_ring_marks_the_budget_level_zero_rows(tmp_path):
     """Budget sweep: x is the measured seconds per step (never 0), and the ring goes around each
     filter's level-0 row (catches ringing x == 0, which rings nothing here, or ringing every point)."""

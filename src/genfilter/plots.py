@@ -373,7 +373,9 @@ def _ranking_figure(good: Sequence[Mapping[str, Any]], rows: Sequence[Mapping[st
     ax = fig.subplots()
     for i, name in enumerate(order):
         mine = by_filter[name]
-        sem = _num(mine[0].get("error_sem")) if len(mine) == 1 else float(np.std(errors[name]))
+        # one aggregated row carries its s.e.; several rows of one filter are its seeds' errors
+        sem = (_num(mine[0].get("error_sem")) if len(mine) == 1
+               else float(np.std(errors[name], ddof=1) / np.sqrt(len(mine))))
         cont = ax.errorbar([float(np.mean(errors[name]))], [i], xerr=[[sem if np.isfinite(sem) else 0.0]] * 2,
                            color=filter_color(name), marker="o", ms=5, lw=1.3, capsize=2, ls="none", label=name)
         cont.lines[0].set_gid(f"filter:{name}")
