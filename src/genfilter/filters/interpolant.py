@@ -27,7 +27,9 @@ iterations per budget level at 10⁻⁴), Heun (5 equal steps for SIF-SDE; step-
 members, below), and kernel ``smoothing`` of the training
 targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` (FMF 0.2) in standardised units. This keeps each coordinate's
 ensemble mean (0) and variance (1), not the covariance (correlations shrink by ``1−h²``), and a
-conditional mean and variance ``(m, v)`` become ``(√(1−h²) m, (1−h²) v + h²)``. SIF uses ε = 0.5
+conditional mean and variance ``(m, v)`` become ``(√(1−h²) m, (1−h²) v + h²)``; with ``kernel="regression"``
+only the residual of x's linear regression on y is smoothed, so a linear conditional mean is kept and ``h²``
+is scaled by the residual's variance. SIF uses ε = 0.5
 (0.2 and 1.0 measured worse).
 
 **Step-size control (ODE members).** FMF and SIF-ODE integrate with Heun whose steps are chosen from
@@ -64,7 +66,7 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TimeParams,
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, NetParams, TimeParams,
                       TrainingParams, few_pairs_for_many_inputs, input_width)
 
 __all__ = [
@@ -94,7 +96,7 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
 
 
 @dataclass(frozen=True, kw_only=True)
-class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams):
+class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, KernelParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
 
     owner = "interpolant"
@@ -244,9 +246,9 @@ class InterpolantFilter(LearnedFilter):
         p = self.params
         return p.eps > 0 and (p.denoiser_weight > 0 or p.lam > 0)
 
-    def _draws(self, x1: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The random part of one loss evaluation: times τ, the interpolant noise z and the
-        smoothed targets (kernel smoothing keeps each coordinate's mean and variance)."""
+    def _draws(self, x1: torch.Tensor, x0: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The random part of one loss evaluation: times τ, the interpolant noise z and the targets
+        ``x1`` (paired with ``y``) kernel-smoothed (:meth:`smooth_pairs`, x alone)."""
         p = self.params
         delta, h = p.tau_clip, p.smoothing
         tau = delta + (1 - 2 * delta) * torch.rand(x1.shape[0], 1, generator=self.gen, device=self.device)
@@ -254,7 +256,7 @@ class InterpolantFilter(LearnedFilter):
         # and hence the trained field, is continuous in ε (SIF -> FMF as ε -> 0).
         z = torch.randn(x1.shape, generator=self.gen, device=self.device)
         if h > 0:
-            x1 = self.kernel_smooth(x1, h)
+            x1, _ = self.smooth_pairs(x1, y, h, 0.0)
         return x1, x0, tau, z
 
     def _loss(self, net, yb: torch.Tensor, x1: torch.Tensor, x0: torch.Tensor, tau: torch.Tensor,
@@ -283,7 +285,7 @@ class InterpolantFilter(LearnedFilter):
             reps = max(1, -(-self.VALIDATION_DRAWS // len(held)))
             hx, hy = x[held].repeat(reps, 1), y[held].repeat(reps, 1)
             src = fit_i[torch.randint(len(fit_i), (len(hx),), generator=self.gen, device=self.device)]
-            fixed = self._draws(hx, x[src])
+            fixed = self._draws(hx, x[src], hy)
             ema = self.ema.module if self.ema is not None else None
             stop = self.early_stopping(lambda: float(self._loss(ema or self.net, hy, *fixed)), iters, self.net, ema)
             x, y = x[fit_i], y[fit_i]
@@ -291,7 +293,7 @@ class InterpolantFilter(LearnedFilter):
 
         def loss_fn(_k: int) -> torch.Tensor:
             x1, yb, x0 = self.independent_pairs(x, y, size)
-            return self._loss(self.net, yb, *self._draws(x1, x0))
+            return self._loss(self.net, yb, *self._draws(x1, x0, yb))
 
         losses = gnn.fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step,
                          ema=self.ema, stopping=stop)

@@ -46,7 +46,7 @@ from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
 from .enkf import ensemble_gain
 
-__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "Standardizer",
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams", "Standardizer",
            "BUDGET_LEVELS",
            "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
@@ -130,6 +130,21 @@ class HoldoutParams(Params):
                                "has not improved for 'patience' checks and keeps the best weights (0 = off)")
     patience: int = param(6, lo=1, hi=10**6, doc="held-out checks without improvement before the spin-up stops")
     holdout_checks: int = param(20, lo=2, hi=10**6, doc="held-out checks spread over the spin-up's iterations")
+
+
+KERNELS = ("isotropic", "regression")
+
+
+@dataclass(frozen=True, kw_only=True)
+class KernelParams(Params):
+    """The shape of the kernel smoothing of the training pairs (:meth:`LearnedFilter.smooth_pairs`), for the
+    filters that smooth the pairs' x (OTF, SBF, FMF, SIF; KRF smooths y alone)."""
+
+    kernel: str = param("isotropic", choices=KERNELS, keyless_default=True,
+                        doc="'isotropic': each standardised coordinate is smoothed alike; 'regression': x is "
+                            "smoothed only in what its linear regression on y leaves, so a posterior is widened "
+                            "by h times its own residual spread, not x's (a single analysis with informative "
+                            "observations: README); cycles at N = 100 did not gain")
 
 
 # Stage 2 of the tuning (paper sec. IV-A): the online optimiser at a budget level. The level fixes the
@@ -350,6 +365,13 @@ MAX_COMBINATION_DIM = 2048
 EXTRAPOLATION_WARN = 0.5
 
 
+def _pair_regression(x: np.ndarray, y: np.ndarray, tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The least-squares gain ``K`` (n, m) of the standardised pairs' x on y and the std of each coordinate's
+    residual ``x − K y`` (n,), as the filter's tensors: the shape of the "regression" kernel."""
+    gain = ensemble_gain(x, y)
+    return tensor(gain), tensor((x - y @ gain.T).std(axis=0))
+
+
 def _beyond_range(y: torch.Tensor, y_obs: torch.Tensor) -> float:
     """How far ``y_obs`` (1, m) lies outside the per-coordinate range of the pairs' ``y`` (N, m), both
     standardised, so in units of each coordinate's spread (0 inside)."""
@@ -491,6 +513,8 @@ class LearnedFilter(Filter):
         std = Standardizer(x, y)
         self.fixed_x = torch.as_tensor(std.fixed_x, device=self.device)
         xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
+        self.pair_regression = (_pair_regression(std.x(x), std.y(y), self.tensor)
+                                if getattr(p, "kernel", "isotropic") == "regression" else None)
         iters = p.spinup_iters if spinup else p.online_iters
         key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None
         if key is not None and key in _SPINUPS:
@@ -581,6 +605,29 @@ class LearnedFilter(Filter):
         """``√(1−h²) v + h ξ`` (ξ standard normal, from the filter's generator): a kernel-smoothed draw
         that keeps each standardised coordinate's mean and variance."""
         return math.sqrt(1.0 - h * h) * v + h * torch.randn(v.shape, generator=self.gen, device=self.device)
+
+    def smooth_pairs(self, x: torch.Tensor, y: torch.Tensor, h_x: float, h_y: float
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Kernel-smoothed joint pairs (standardised) at bandwidths ``h_x`` and ``h_y`` (0: that half as it is).
+
+        ``kernel="isotropic"``: each coordinate becomes ``√(1−h²) v + h ξ`` (:meth:`kernel_smooth`), which
+        keeps every coordinate's mean and variance and shrinks the correlations by ``1 − h²``: a posterior
+        much narrower than x's spread is widened by ``h`` times that spread.
+        ``kernel="regression"``: y as above, and ``x̃ = K ỹ + √(1−h_x²) u + h_x s ξ`` for the residual
+        ``u = x − K y`` of the pairs' linear regression (gain ``K``, residual std ``s`` per coordinate, from
+        this step's whole ensemble). The kernel then smooths only what the regression leaves: a Gaussian
+        joint keeps its law (at ``h_x = h_y``: means and covariance), and a conditional is widened by ``h_x``
+        times its residual spread. With ``K = 0`` the two kernels are the same."""
+        regression = getattr(self, "pair_regression", None)
+        if regression is None:
+            return (self.kernel_smooth(x, h_x) if h_x > 0 else x), (self.kernel_smooth(y, h_y) if h_y > 0 else y)
+        gain, spread = regression
+        u = x - y @ gain.T
+        if h_x > 0:   # x's draws first, as the isotropic kernel's: with K = 0 the two are the same draw for draw
+            u = math.sqrt(1.0 - h_x * h_x) * u + h_x * spread * torch.randn(u.shape, generator=self.gen,
+                                                                            device=self.device)
+        y_s = self.kernel_smooth(y, h_y) if h_y > 0 else y
+        return u + y_s @ gain.T, y_s
 
     def batch_indices(self, n: int, size: int) -> torch.Tensor:
         """``size`` (capped at n) distinct random indices in [0, n) from the filter's generator."""

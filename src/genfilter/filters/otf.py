@@ -13,7 +13,8 @@ kernel-smoothed (``smoothing``, as the interpolants' targets are): the empirical
 an observed ``y^i`` is the single point ``x^i``, and a map trained on towards it, step after step, shrank
 Lorenz-63 ensembles to one mode within 20 steps. The price is a known bias: the smoothed joint's
 correlation is (1 − h²) times the true one, so a posterior with correlation ρ² between x and y has its
-variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %).
+variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %);
+``kernel="regression"`` (:meth:`~genfilter.filters.learned.LearnedFilter.smooth_pairs`) removes it.
 The analysis is one network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
 ``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
 """
@@ -27,14 +28,15 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TrainingParams, few_pairs_for_many_inputs,
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TrainingParams,
+                      few_pairs_for_many_inputs,
                       input_width, level_rate)
 
 __all__ = ["OTF", "OTFParams"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class OTFParams(NetParams, TrainingParams):
+class OTFParams(NetParams, TrainingParams, KernelParams):
     """Hyper-parameters of OTF. ``spinup_iters``/``online_iters`` count outer iterations, each made of
     ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates.
     :class:`NetParams` sizes the map T (its ``act`` and ``layernorm`` apply to both networks)."""
@@ -157,7 +159,7 @@ class OTF(LearnedFilter):
             for _ in range(p.map_steps):
                 xj, yj, xbar = self.independent_pairs(x, y, batch)
                 if p.smoothing > 0:
-                    xj, yj = self.kernel_smooth(xj, p.smoothing), self.kernel_smooth(yj, p.smoothing)
+                    xj, yj = self.smooth_pairs(xj, yj, p.smoothing, p.smoothing)
                 tx = self.apply_map(xbar, yj)
                 loss_t = (0.5 * (tx - xbar).pow(2).sum(-1) - self.potential(tx, yj)).mean()
                 _step(opt_t, t_params, loss_t, cfg_t.grad_clip)

@@ -31,7 +31,7 @@ follows the empirical joint, whose conditional at an observed ``y`` rests on a f
 the two sign-symmetric modes of a Lorenz-63 ensemble drift apart (N = 10³, seed 2: share of
 x > 0 0.47 → 0.70 over steps 1-7 against the reference's 0.50, mean aa-SW2 4.37; smoothed 1.89;
 seeds 0-4: 3.91 → 2.52). The price is a wider Gaussian posterior: the smoothed joint's
-correlation is (1−h²)ρ.
+correlation is (1−h²)ρ, unless ``kernel="regression"`` (the kernel then follows the pairs' regression).
 
 Decorrelated pairs (``decorrelate``, :class:`genfilter.filters.learned.LearnedFilter`): the bridge
 of ``u = x − K y`` runs at the weaker diffusion ``DECORRELATED_G`` unless ``g`` is given (below).
@@ -50,7 +50,8 @@ from torch import nn
 
 from ..nn import EMA, ConditionalNet, OptimConfig, derangement, fit as fit_module
 from ..params import int_range, like, log_range, param
-from .learned import ONLINE_SPACE, TRAINING_SPACE, LearnedFilter, NetParams, TimeParams, TrainingParams
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TimeParams,
+                      TrainingParams)
 
 __all__ = ["SBF", "SBFParams", "SchrodingerBridge", "DECORRELATED_G"]
 
@@ -64,7 +65,7 @@ DECORRELATED_G = 0.3
 
 
 @dataclass(frozen=True, kw_only=True)
-class SBFParams(NetParams, TimeParams, TrainingParams):
+class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams):
     """Hyper-parameters of SBF; the architecture (both policies alike) is :class:`NetParams`."""
 
     owner = "sbf"
@@ -298,7 +299,7 @@ class SBF(LearnedFilter):
         h = p.smoothing
         for s in range(stages):
             # a fresh kernel-smoothed copy of the pairs per stage
-            xs, ys = (self.kernel_smooth(x, h), self.kernel_smooth(y, h)) if h > 0 else (x, y)
+            xs, ys = self.smooth_pairs(x, y, h, h) if h > 0 else (x, y)
             if br.trained_bwd:  # a fresh bridge starts from Z ≡ 0: no forward half-step
                 sig = derangement(n, self.gen)  # tau = 1 pairs (X^σ(i), Y^i)
                 keep = torch.randperm(n, generator=self.gen, device=self.device)[:m] if m < n else None
