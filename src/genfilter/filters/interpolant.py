@@ -66,8 +66,8 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, NetParams, TimeParams,
-                      TrainingParams, few_pairs_for_many_inputs, input_width)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, NetParams,
+                      TimeParams, TrainingParams, few_pairs_for_many_inputs, input_width)
 
 __all__ = [
     "FMF",

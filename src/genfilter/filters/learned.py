@@ -46,8 +46,8 @@ from ..params import Dim, Params, choice, int_range, log_range, param
 from .base import Filter, FilterParams
 from .enkf import ensemble_gain
 
-__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams", "Standardizer",
-           "BUDGET_LEVELS",
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams",
+           "Standardizer", "BUDGET_LEVELS",
            "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]

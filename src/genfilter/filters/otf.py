@@ -29,8 +29,7 @@ from torch import nn
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TrainingParams,
-                      few_pairs_for_many_inputs,
-                      input_width, level_rate)
+                      few_pairs_for_many_inputs, input_width, level_rate)
 
 __all__ = ["OTF", "OTFParams"]
 
