@@ -10,15 +10,19 @@ import genfilter as gf
 from genfilter.filters.learned import _pair_regression
 
 
+def _smooth(kernel: str, x: np.ndarray, y: np.ndarray, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Standardised pairs ``(x, y)`` through one ``smooth_pairs`` of an OTF with this ``kernel``, at ``h``."""
+    flt = gf.filters.make("otf", seed=0, kernel=kernel)
+    flt.pair_regression = _pair_regression(x, y, flt.tensor) if kernel == "regression" else None
+    return flt.smooth_pairs(flt.tensor(x), flt.tensor(y), h, h)
+
+
 def _smoothed(kernel: str, h: float, rho: float = 0.9, n: int = 200_000):
     """Pairs of a standard Gaussian with correlation ``rho`` through one smoothing at bandwidth ``h``."""
     rng = np.random.default_rng(0)
     y = rng.standard_normal((n, 1))
     x = np.hstack([rho * y + np.sqrt(1 - rho**2) * rng.standard_normal((n, 1)), rng.standard_normal((n, 1))])
-    flt = gf.filters.make("otf", seed=0, kernel=kernel)
-    flt._reset()
-    flt.pair_regression = _pair_regression(x, y, flt.tensor) if kernel == "regression" else None
-    xs, ys = flt.smooth_pairs(flt.tensor(x), flt.tensor(y), h, h)
+    xs, ys = _smooth(kernel, x, y, h)
     return xs.double().numpy(), ys.double().numpy()
 
 
@@ -43,12 +47,7 @@ def test_without_correlation_the_two_kernels_are_the_same():
     sample's gain of order 1/sqrt(N) (catches a regression kernel that changes what it need not)."""
     rng = np.random.default_rng(1)
     x, y = rng.standard_normal((4000, 3)), rng.standard_normal((4000, 2))
-    out = {}
-    for kernel in ("isotropic", "regression"):
-        flt = gf.filters.make("otf", seed=0, kernel=kernel)
-        flt._reset()
-        flt.pair_regression = _pair_regression(x, y, flt.tensor) if kernel == "regression" else None
-        out[kernel] = flt.smooth_pairs(flt.tensor(x), flt.tensor(y), 0.2, 0.2)
+    out = {kernel: _smooth(kernel, x, y, 0.2) for kernel in ("isotropic", "regression")}
     np.testing.assert_allclose(out["regression"][1].numpy(), out["isotropic"][1].numpy(), atol=1e-6)
     diff = np.abs(out["regression"][0].numpy() - out["isotropic"][0].numpy())
     assert diff.mean() < 0.01 and diff.max() < 0.1

@@ -490,6 +490,8 @@ class LearnedFilter(Filter):
         self.decorrelated: bool | None = None   # decided at the first analysis (_decide_decorrelation)
         self.gaussianity: GaussianityTest | None = None
         self.fixed_x: torch.Tensor | None = None   # this step's coordinates without spread (Standardizer)
+        # this step's (gain, residual std) of the standardised pairs where kernel="regression" (smooth_pairs)
+        self.pair_regression: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.device)
@@ -512,8 +514,9 @@ class LearnedFilter(Filter):
             x = x - y @ gain.T
         std = Standardizer(x, y)
         self.fixed_x = torch.as_tensor(std.fixed_x, device=self.device)
-        xs, ys, yo = self.tensor(std.x(x)), self.tensor(std.y(y)), self.tensor(std.y(y_obs[None, :]))
-        self.pair_regression = (_pair_regression(std.x(x), std.y(y), self.tensor)
+        x_std, y_std = std.x(x), std.y(y)
+        xs, ys, yo = self.tensor(x_std), self.tensor(y_std), self.tensor(std.y(y_obs[None, :]))
+        self.pair_regression = (_pair_regression(x_std, y_std, self.tensor)
                                 if getattr(p, "kernel", "isotropic") == "regression" else None)
         iters = p.spinup_iters if spinup else p.online_iters
         key = self._spinup_key(xs, ys) if spinup and _SPINUPS is not None else None
@@ -618,10 +621,9 @@ class LearnedFilter(Filter):
         this step's whole ensemble). The kernel then smooths only what the regression leaves: a Gaussian
         joint keeps its law (at ``h_x = h_y``: means and covariance), and a conditional is widened by ``h_x``
         times its residual spread. With ``K = 0`` the two kernels are the same."""
-        regression = getattr(self, "pair_regression", None)
-        if regression is None:
+        if self.pair_regression is None:
             return (self.kernel_smooth(x, h_x) if h_x > 0 else x), (self.kernel_smooth(y, h_y) if h_y > 0 else y)
-        gain, spread = regression
+        gain, spread = self.pair_regression
         u = x - y @ gain.T
         if h_x > 0:   # x's draws first, as the isotropic kernel's: with K = 0 the two are the same draw for draw
             u = math.sqrt(1.0 - h_x * h_x) * u + h_x * spread * torch.randn(u.shape, generator=self.gen,
