@@ -353,3 +353,20 @@ def test_quadratic_n10000_seed601_does_not_blow_up():
     res = gf.run(model, flt, n_particles=10_000, n_steps=20, seed=601)
     assert np.mean(res.error) < 0.4 and np.max(res.error) < 1.0, res.error
     assert np.abs(res.particles).max() < 50, np.abs(res.particles).max()
+
+
+def test_strong_y_smoothing_with_the_regression_move_keeps_a_gaussian_posterior():
+    """``y_smoothing`` fits the map to x given a jittered y; at a strong bandwidth (0.8) an unmoved x
+    loses much of y's pull (x₀ | y = 1.5: mean 0.72 and std 0.58 against the exact 1.2 and 0.447).
+    With ``y_kernel="regression"`` each x moves along the pairs' regression on y with its jittered y,
+    so a Gaussian joint keeps its law and the posterior with it. Catches the move left out, a gain of
+    the wrong sign or shape, or the setting not reaching the fit."""
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((250, 2))
+    y = x[:, :1] + 0.5 * rng.standard_normal((250, 1))
+    kw = dict(seed=0, spinup_iters=300, y_smoothing=0.8)
+    xa = gf.filters.make("krf", y_kernel="regression", **kw).assimilate(x, y, [1.5])
+    np.testing.assert_allclose(xa.mean(0), [1.2, 0.0], atol=0.12)
+    np.testing.assert_allclose(xa.std(0), [0.447, 1.0], rtol=0.12)
+    iso = gf.filters.make("krf", **kw).assimilate(x, y, [1.5])
+    assert iso[:, 0].mean() < 1.0   # the unmoved x: the test has the power to see the move

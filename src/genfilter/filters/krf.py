@@ -34,7 +34,11 @@ between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mea
 against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-4, 1.69 against 2.56; N = 250,
 seeds 0-9, 3.40 against 3.31. Quadratic, N = 10^4, 20 steps, seeds 0-2: n = 10 0.243 against 0.302; n =
 2 lost (see :func:`faded_bandwidth`). Linear-Gaussian, N = 2000, 10 steps, seeds 0-2, error/floor at n =
-4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48. ``y_smoothing=0`` is the unsmoothed fit.
+4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48. ``y_smoothing=0`` is the unsmoothed fit. With
+``y_kernel="regression"`` each particle's x moves along the pairs' linear regression on y with its jittered
+y, so a Gaussian joint keeps its law; at a strong bandwidth an unmoved x loses y's pull (static Gaussian,
+N = 250, h = 0.8: posterior mean 0.72 for the exact 1.2, 1.19 with the move). It is not the default: at the
+written 0.3 it lost on Lorenz-63 (docs/measurements.md).
 
 Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
 ``w = L^{-1}(x - K y)`` (``K`` from :func:`genfilter.filters.enkf.ensemble_gain`; exact for
@@ -53,8 +57,8 @@ from ..nn import fit as nn_fit
 from ..nn.monotone import MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams, TrainingParams,
-                      level_rate, online_passes, pairs_per_input)
+from .learned import (KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams,
+                      TrainingParams, level_rate, online_passes, pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
 # genfilter.nn.monotone, but `from genfilter.filters.krf import ...` keeps working.
@@ -86,6 +90,10 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
                                doc="kernel smoothing of the pairs' y alone, variance-preserving: each mini-batch's "
                                    "standardised y becomes sqrt(1-h^2) y + h xi (0 = off); the size rule fades it "
                                    "where the pairs per input are many (KRF.size_rule)")
+    y_kernel: str = param("isotropic", choices=KERNELS, keyless_default=True,
+                          doc="'regression': under y_smoothing each particle's x moves along the pairs' linear "
+                              "regression on y with its jittered y, so a Gaussian joint keeps its law (needed at a "
+                              "strong bandwidth, where an unmoved x loses y's pull); 'isotropic': x stays")
     online_lr: float = like(TrainingParams, "online_lr", 3e-4)
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
@@ -110,6 +118,16 @@ def faded_bandwidth(h: float, dim_x: int, dim_y: int, n_particles: int) -> float
     if r <= Y_SMOOTHING_FULL_UP_TO * (1 + 1e-9):   # r = 10 exactly (n = 10, N = 10^4) keeps h
         return float(h)
     return round(float(h) * Y_SMOOTHING_FULL_UP_TO / r, 3)
+
+
+def _regression_gain(w: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``K`` of the pairs' least-squares regression ``w ≈ K y + c`` ((n, m); a ridge of 10^-9 of y's mean
+    variance keeps a constant or collinear y solvable)."""
+    wc, yc = (w - w.mean(0)).double(), (y - y.mean(0)).double()
+    cyy = yc.T @ yc
+    ridge = 1e-9 * float(torch.diagonal(cyy).mean()) + 1e-12
+    eye = torch.eye(cyy.shape[0], dtype=cyy.dtype, device=cyy.device)
+    return torch.linalg.solve(cyy + ridge * eye, yc.T @ wc).T.to(w.dtype)
 
 
 class KRF(LearnedFilter):
@@ -209,6 +227,7 @@ class KRF(LearnedFilter):
             stop = self.early_stopping(lambda: float(self.net.nll(hw, hy)), iters, self.net)
             w, y = w[fit_i], y[fit_i]
         n = w.shape[0]
+        gain = _regression_gain(w, y) if p.y_smoothing > 0 and p.y_kernel == "regression" else None
 
         def loss_fn(_k: int) -> torch.Tensor:
             i = self.batch_indices(n, p.batch(spinup))
@@ -217,7 +236,10 @@ class KRF(LearnedFilter):
                 wb = wb + p.smoothing * torch.randn(wb.shape, generator=self.gen, device=self.device)
                 yb = yb + p.smoothing * torch.randn(yb.shape, generator=self.gen, device=self.device)
             if p.y_smoothing > 0:  # a smoother dependence on y, with x's conditional widths left as they are
-                yb = self.kernel_smooth(yb, p.y_smoothing)
+                yj = self.kernel_smooth(yb, p.y_smoothing)
+                if gain is not None:   # x follows its linear regression on y: w = K y + u becomes K y~ + u
+                    wb = wb + (yj - yb) @ gain.T
+                yb = yj
             return self.net.nll(wb, yb)
 
         self.net.train()
