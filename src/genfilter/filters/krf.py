@@ -120,16 +120,6 @@ def faded_bandwidth(h: float, dim_x: int, dim_y: int, n_particles: int) -> float
     return round(float(h) * Y_SMOOTHING_FULL_UP_TO / r, 3)
 
 
-def _regression_gain(w: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """``K`` of the pairs' least-squares regression ``w ≈ K y + c`` ((n, m); a ridge of 10^-9 of y's mean
-    variance keeps a constant or collinear y solvable)."""
-    wc, yc = (w - w.mean(0)).double(), (y - y.mean(0)).double()
-    cyy = yc.T @ yc
-    ridge = 1e-9 * float(torch.diagonal(cyy).mean()) + 1e-12
-    eye = torch.eye(cyy.shape[0], dtype=cyy.dtype, device=cyy.device)
-    return torch.linalg.solve(cyy + ridge * eye, yc.T @ wc).T.to(w.dtype)
-
-
 class KRF(LearnedFilter):
     """Knothe–Rosenblatt filter: learned monotone triangular map, composed-map analysis."""
 
@@ -227,7 +217,10 @@ class KRF(LearnedFilter):
             stop = self.early_stopping(lambda: float(self.net.nll(hw, hy)), iters, self.net)
             w, y = w[fit_i], y[fit_i]
         n = w.shape[0]
-        gain = _regression_gain(w, y) if p.y_smoothing > 0 and p.y_kernel == "regression" else None
+        gain = None
+        if p.y_smoothing > 0 and p.y_kernel == "regression":   # the fit pairs' regression of w on y, (n, m)
+            gain = torch.as_tensor(ensemble_gain(w.double().cpu().numpy(), y.double().cpu().numpy()),
+                                   dtype=w.dtype, device=w.device)
 
         def loss_fn(_k: int) -> torch.Tensor:
             i = self.batch_indices(n, p.batch(spinup))
