@@ -370,3 +370,24 @@ def test_strong_y_smoothing_with_the_regression_move_keeps_a_gaussian_posterior(
     np.testing.assert_allclose(xa.std(0), [0.447, 1.0], rtol=0.12)
     iso = gf.filters.make("krf", **kw).assimilate(x, y, [1.5])
     assert iso[:, 0].mean() < 1.0   # the unmoved x: the test has the power to see the move
+
+
+def test_small_ensemble_gaussian_posterior_keeps_its_width_with_the_default_sizing():
+    """N = 100 pairs of a 3-D standard normal x with its last coordinate observed, y = x₃ + N(0, ½²):
+    the exact posterior of x₃ has std √0.2 and mean 0.8 y, the other two stay N(0, 1). Over six draws
+    of the pairs and the observation, the default KRF (whatever the size rule sets at this N) must give
+    x₃ that width within 12 % on average and its mean within 0.35 posterior std (rms). Catches the
+    former held-out early stopping at small N: 20 held-out pairs stopped the spin-up at 40-100 of its
+    401 iterations, and x₃ came out 1.21x too wide on these draws (1.44x over twelve); without it 1.02x
+    (rms mean error 0.24 std)."""
+    ratio, err = [], []
+    for rep in range(6):
+        rng = np.random.default_rng(1000 + rep)
+        x = rng.standard_normal((100, 3))
+        y = x[:, 2:] + 0.5 * rng.standard_normal((100, 1))
+        y_obs = rng.standard_normal(1)
+        xa = gf.filters.make("krf", seed=rep).assimilate(x, y, y_obs)
+        ratio.append(xa[:, 2].std() / np.sqrt(0.2))
+        err.append((xa[:, 2].mean() - 0.8 * y_obs[0]) / np.sqrt(0.2))
+    assert abs(np.mean(ratio) - 1.0) < 0.12, ratio
+    assert np.sqrt(np.mean(np.square(err))) < 0.35, err

@@ -200,12 +200,12 @@ def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf_and_krf():
     assert gf.filters.make("krf", budget=16).configure(10, 5, 10**4).online_lr == pytest.approx(krf_lr / 4)
 
 
-def test_krf_holds_out_pairs_only_where_they_are_few():
-    """KRF's held-out early stopping is on below the reference's pairs per input and off at and above
-    it; a hold-out the user gives (0 included) is kept."""
-    assert gf.filters.make("krf").configure(3, 1, 100).holdout == 0.2
+def test_krf_holds_out_pairs_only_when_asked():
+    """No learned filter's size rule turns on held-out early stopping (KRF's did below r = 1, which
+    widened small-N Gaussian posteriors: test_krf); a hold-out the user gives is kept."""
+    assert gf.filters.make("krf").configure(3, 1, 100).holdout == 0.0
     assert gf.filters.make("krf").configure(10, 5, 1000).holdout == 0.0
-    assert gf.filters.make("krf", holdout=0.0).configure(3, 1, 100).holdout == 0.0
+    assert gf.filters.make("krf", holdout=0.2).configure(3, 1, 100).holdout == 0.2
     assert gf.filters.make("fmf").configure(3, 1, 100).holdout == 0.0
 
 

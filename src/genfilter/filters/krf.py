@@ -135,13 +135,8 @@ class KRF(LearnedFilter):
 
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
-        """The shared rule, and held-out early stopping (a fifth of the pairs) where there are fewer
-        pairs per input than at the reference size (r < 1). Lorenz-63, N = 100, seeds 0-4: mean
-        aa-SW2 3.45 and no failure, against 4.06 with one seed diverged; quadratic n = 30, N = 10^3,
-        seeds 0-1: 0.317 against 0.307 (within noise; the EnKF is about 0.94).
-
-        And OTF's online rate for the budget (:func:`~genfilter.filters.learned.level_rate`): at the
-        written rate level 16 was worse than level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002:
+        """The shared rule, and OTF's online rate for the budget
+        (:func:`~genfilter.filters.learned.level_rate`): at the written rate level 16 was worse than level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002:
         0.557 / 0.728 / 0.369 against 0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there.
 
         And below N = 10^3 the online steps make the written passes over the pairs
@@ -151,8 +146,10 @@ class KRF(LearnedFilter):
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base),
                 "online_iters": online_passes(base, n_particles),
                 "y_smoothing": faded_bandwidth(base.y_smoothing, dim_x, dim_y, n_particles)}
-        if pairs_per_input(dim_x, dim_y, n_particles) < 1.0:
-            rule["holdout"] = 0.2
+        # No held-out early stopping at any size (it was on below r = 1): with 20 of 100 pairs its
+        # held-out NLL is ruled by the few pairs the conditioners extrapolate to, so it stopped the
+        # spin-up at 40-100 of 401 iterations and left a Gaussian posterior 1.4x too wide
+        # (docs/measurements.md, "KRF's hold-out at small N").
         return rule
 
     def build(self, dim_x: int, dim_y: int) -> None:
