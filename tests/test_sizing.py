@@ -203,10 +203,11 @@ def test_online_rates_follow_n_for_sbf_and_the_budget_for_otf_and_krf():
 def test_krf_holds_out_pairs_only_when_asked():
     """No learned filter's size rule turns on held-out early stopping (KRF's did below r = 1, which
     widened small-N Gaussian posteriors: test_krf); a hold-out the user gives is kept."""
-    assert gf.filters.make("krf").configure(3, 1, 100).holdout == 0.0
-    assert gf.filters.make("krf").configure(10, 5, 1000).holdout == 0.0
+    for name in ("otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf"):
+        for size in ((3, 1, 30), (3, 1, 100), (30, 15, 1000), (10, 5, 1000)):
+            assert getattr(gf.filters.make(name).configure(*size), "holdout", 0.0) == 0.0, (name, size)
     assert gf.filters.make("krf", holdout=0.2).configure(3, 1, 100).holdout == 0.2
-    assert gf.filters.make("fmf").configure(3, 1, 100).holdout == 0.0
+    assert gf.filters.make("fmf", holdout=0.3).configure(3, 1, 100).holdout == 0.3
 
 
 def test_explicit_settings_presets_and_fixed_are_kept():

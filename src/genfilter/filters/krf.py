@@ -136,8 +136,9 @@ class KRF(LearnedFilter):
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
         """The shared rule, and OTF's online rate for the budget
-        (:func:`~genfilter.filters.learned.level_rate`): at the written rate level 16 was worse than level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002:
-        0.557 / 0.728 / 0.369 against 0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there.
+        (:func:`~genfilter.filters.learned.level_rate`): at the written rate level 16 was worse than
+        level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002: 0.557 / 0.728 / 0.369 against
+        0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there.
 
         And below N = 10^3 the online steps make the written passes over the pairs
         (:func:`~genfilter.filters.learned.online_passes`: 17 iterations at N = 100 and 250, 32 at 500):
