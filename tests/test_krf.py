@@ -379,7 +379,7 @@ def test_small_ensemble_gaussian_posterior_keeps_its_width_with_the_default_sizi
     x₃ that width within 12 % on average and its mean within 0.35 posterior std (rms). Catches the
     former held-out early stopping at small N: 20 held-out pairs stopped the spin-up at 40-100 of its
     401 iterations, and x₃ came out 1.21x too wide on these draws (1.44x over twelve); without it 1.02x
-    (rms mean error 0.24 std)."""
+    (rms mean error 0.24 std), and 0.96x (0.22) with the kernel smoothing the rule gives at this size."""
     ratio, err = [], []
     for rep in range(6):
         rng = np.random.default_rng(1000 + rep)

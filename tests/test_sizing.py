@@ -210,6 +210,20 @@ def test_krf_holds_out_pairs_only_when_asked():
     assert gf.filters.make("fmf", holdout=0.3).configure(3, 1, 100).holdout == 0.3
 
 
+def test_krf_smooths_its_pairs_only_where_they_are_fewest():
+    """KRF's kernel smoothing of its pairs: 0.2 below half the reference's pairs per input (Lorenz-63
+    N = 100, quadratic n = 10 at N = 250, n = 30 at N = 10^3), off from r = 0.5 on (Lorenz-63 N = 250,
+    where it lost, and every bench size); a value the user gives is kept. Catches the threshold moved
+    or inverted, or the rule overriding an explicit setting."""
+    krf = lambda **kw: gf.filters.make("krf", **kw)
+    for size in ((3, 1, 100), (10, 5, 250), (30, 15, 1000), (6, 3, 100)):
+        assert krf().configure(*size).smoothing == 0.2, size
+    for size in ((3, 1, 250), (10, 5, 1000), (10, 5, 10_000), (4, 2, 2000)):
+        assert krf().configure(*size).smoothing == 0.0, size
+    assert krf(smoothing=0.05).configure(3, 1, 100).smoothing == 0.05
+    assert krf(smoothing=0.0).configure(3, 1, 100).smoothing == 0.0
+
+
 def test_explicit_settings_presets_and_fixed_are_kept():
     assert gf.filters.make("fmf", width=50).configure(3, 1, 100).width == 50
     assert gf.filters.make("fmf", spinup_iters=900).configure(3, 1, 100).spinup_iters == 900

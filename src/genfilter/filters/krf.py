@@ -104,6 +104,14 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
 # Pairs per input (the size rule's r) up to which KRF's y-smoothing keeps its written bandwidth.
 Y_SMOOTHING_FULL_UP_TO = 10.0
 
+# Below half the reference's pairs per input, KRF's pairs get kernel smoothing (``smoothing``) of
+# this std. Mean aa-SW2 against none: Lorenz-63 N = 100 (r = 0.375), 50 steps, seeds 0-39, 3.42
+# against 3.75; quadratic n = 10, N = 250 (r = 0.25), seeds 0-5, 0.341 against 0.361; n = 30,
+# N = 10^3 (r = 0.33), seeds 0-2, 0.265 against 0.292; linear-Gaussian n = 6, N = 100, error/floor
+# 1.96 against 2.20. At Lorenz-63 N = 250 (r = 0.94) it lost (seeds 0-9: 3.40 against 2.98), hence
+# the threshold; r >= 1 (the bench's sizes, N = 10^4) is untouched.
+FEW_PAIRS_SMOOTHING, FEW_PAIRS_SMOOTHING_BELOW = 0.2, 0.5
+
 
 def faded_bandwidth(h: float, dim_x: int, dim_y: int, n_particles: int) -> float:
     """KRF's ``y_smoothing`` for a problem's size: the written ``h`` up to r = 10 pairs per input
@@ -150,7 +158,10 @@ class KRF(LearnedFilter):
         # No held-out early stopping at any size (it was on below r = 1): with 20 of 100 pairs its
         # held-out NLL is ruled by the few pairs the conditioners extrapolate to, so it stopped the
         # spin-up at 40-100 of 401 iterations and left a Gaussian posterior 1.4x too wide
-        # (docs/measurements.md, "KRF's hold-out at small N").
+        # (docs/measurements.md, "KRF's hold-out at small N"). Where the pairs per input are fewer
+        # than half the reference's, the fit is regularised by jitter on its pairs instead.
+        if pairs_per_input(dim_x, dim_y, n_particles) < FEW_PAIRS_SMOOTHING_BELOW:
+            rule["smoothing"] = FEW_PAIRS_SMOOTHING
         return rule
 
     def build(self, dim_x: int, dim_y: int) -> None:
