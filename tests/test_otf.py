@@ -207,6 +207,23 @@ def test_bad_parameter_is_rejected():
         gf.filters.make("otf", critic_lr_ratio=2.0)
 
 
+def test_critic_layernorm_normalises_the_critic_alone():
+    """``critic_layernorm`` puts LayerNorm in every residual block of the critic and none in the map
+    (``layernorm`` puts it in both); at its default the parameter stays out of the record key, so the
+    stores made before it keep their keys. Catches the option wired to the wrong network, or a key
+    that moved for runs that did not use it."""
+    def norms(net):
+        return sum(isinstance(m, torch.nn.LayerNorm) for m in net.modules())
+
+    flt = gf.filters.make("otf", critic_layernorm=True, critic_depth=3)
+    flt.configure(4, 2, 500)
+    flt.build(4, 2)
+    assert (norms(flt.critic), norms(flt.map)) == (3, 0)
+    plain = gf.filters.make("otf")
+    assert "critic_layernorm" not in plain.params.keyed()
+    assert "critic_layernorm" in flt.params.keyed()
+
+
 def test_gradient_map_and_quadratic_form_are_exact_gradients():
     """``GradientMap`` returns ∇ₓ of its potential (network + quadratic form) as autograd does, for a
     single broadcast observation row too, and ``QuadraticForm.gradient`` is ∇ₓ of its value. Catches a
@@ -228,9 +245,11 @@ def test_gradient_map_and_quadratic_form_are_exact_gradients():
         assert torch.allclose(quad.gradient(x, y.expand(5, -1)), q_exact, atol=1e-10)
 
 
-@pytest.mark.parametrize("variant", [dict(gradient_map=True), dict(affine=True), dict(ema_decay=0.99)])
+@pytest.mark.parametrize("variant", [dict(gradient_map=True), dict(affine=True), dict(ema_decay=0.99),
+                                     dict(critic_layernorm=True)])
 def test_map_variants_recover_the_gaussian_brenier_map(variant):
-    """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights) still
+    """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights, a
+    normalised critic) still
     learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior std on the bulk at
     N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %; 2.6-3.2 % after 300, as the default).
     Catches an option that is wired in

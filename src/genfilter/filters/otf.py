@@ -52,6 +52,9 @@ class OTFParams(NetParams, TrainingParams, KernelParams):
     critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
     critic_width: int = like(NetParams, "width", 64, doc="hidden width of the critic f")
     critic_depth: int = like(NetParams, "depth", 2, doc="residual blocks of the critic f")
+    critic_layernorm: bool = param(False, keyless_default=True,
+                                   doc="LayerNorm in the critic's blocks alone (``layernorm`` puts it in both "
+                                       "networks): a better-scaled critic where the inputs are many (README)")
     ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="the analysis uses an exponential moving average "
                                                           "of the map's weights over its training steps (0 = off)")
     gradient_map: bool = param(False, doc="T = x + ∇ₓψ(x, y) for a scalar network ψ (closed-form gradient): "
@@ -116,7 +119,7 @@ class OTF(LearnedFilter):
             self.map = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
                                           layernorm=p.layernorm, zero_out=True, linear=p.affine).to(self.device)
         self.critic = gnn.ConditionalNet(dim_x, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
-                                         act=p.act, layernorm=p.layernorm, zero_out=True,
+                                         act=p.act, layernorm=p.layernorm or p.critic_layernorm, zero_out=True,
                                          linear=p.affine).to(self.device)
         self.quadratic = QuadraticForm(dim_x, dim_y).to(self.device) if p.affine else None
         self.map_ema = gnn.EMA(self.map, p.ema_decay, warmup=True) if p.ema_decay > 0 else None
