@@ -95,6 +95,23 @@ def test_otf_takes_tanh_where_pairs_are_few_for_many_inputs():
     assert gf.filters.make("fmf").configure(30, 15, 1000).act == "silu"          # the interpolants keep theirs
 
 
+def test_otf_normalises_its_critic_where_inputs_are_many_and_pairs_are_not_few():
+    """OTF's critic takes LayerNorm above 15 inputs where r >= 1 (n = 20 at N = 2000, n = 40 at N = 10^4), and
+    not at 15 inputs or fewer (n = 10 at any N, Lorenz-63) nor where the pairs are few (tanh's regime); a
+    user's setting and sizing="fixed" win. Catches a rule that moves OTF at the sizes whose figures were
+    measured without it (n = 10, the bench; n = 30 at N = 10^3; Lorenz-63), or one that overrides the user."""
+    def at(n, N, **kw):
+        return gf.filters.make("otf", **kw).configure(n, n // 2, N).critic_layernorm
+
+    for n, N in ((20, 2000), (30, 3000), (40, 10_000), (12, 1200)):
+        assert at(n, N), (n, N)
+    for n, N in ((10, 10_000), (10, 1000), (30, 1000), (20, 1999), (2, 10_000)):
+        assert not at(n, N), (n, N)
+    assert not gf.filters.make("otf").configure(3, 1, 10_000).critic_layernorm         # Lorenz-63
+    assert not at(40, 10_000, critic_layernorm=False) and not at(40, 10_000, sizing="fixed")
+    assert not gf.filters.make("otf").configure(40, 20, 10_000).layernorm            # the map stays plain
+
+
 def test_a_later_setting_at_its_default_leaves_run_keys_unchanged():
     """``field`` was added after the committed result stores were made: at "shared" it is not part of
     the hashed config, so those stores' runs keep their keys; the per-coordinate field is. Catches a

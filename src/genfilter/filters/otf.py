@@ -28,8 +28,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TrainingParams,
-                      few_pairs_for_many_inputs, input_width, level_rate)
+from .learned import (ONLINE_SPACE, REFERENCE_INPUTS, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams,
+                      TrainingParams, few_pairs_for_many_inputs, input_width, level_rate)
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -83,7 +83,8 @@ class OTF(LearnedFilter):
 
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
-        """The shared rule, the online rate for the budget, and tanh where the pairs are few for many inputs.
+        """The shared rule, the online rate for the budget, tanh where the pairs are few for many inputs, and a
+        normalised critic where the inputs are many and the pairs are not few.
 
         * Above the written online iterations the rate falls in proportion, so a higher level spends its
           iterations on a more precise step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2
@@ -100,13 +101,23 @@ class OTF(LearnedFilter):
           and the width rule stay there.
         * An ``act`` the user gave takes the widths the rule gives that activation here: tanh's wider
           ones, any other the width rule's (so ``act="silu"`` alone restores the former networks).
+        * Where the inputs are more than the reference's 15 and the pairs are not few (r ≥ 1):
+          ``critic_layernorm``. Quadratic, 20 steps, mean aa-SW2 with / without it on the same seeds:
+          N = 10⁴, n = 40 (8 seeds) 0.544 / 0.559, n = 30 (5) 0.429 / 0.483, n = 20 (7) 0.397 / 0.397;
+          r = 1: n = 20, N = 2000 (4) 0.454 / 0.488, n = 30, N = 3000 (3) 0.626 / 0.642; better on 20 of
+          the 27 runs, by a median 0.024 (the means carry OTF's occasional runs whose mode weights drift,
+          with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
+          with few pairs (n = 30, N = 10³, 3 seeds: 0.813 / 0.713), so neither changes.
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
         act = base.act if "act" in given else "tanh"
-        if act == "tanh" and few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
+        few = few_pairs_for_many_inputs(dim_x, dim_y, n_particles)
+        if act == "tanh" and few:
             rule["act"] = act
             for key in cls.sized_widths:
                 rule[key] = input_width(getattr(base, key), dim_x, dim_y, rule[key])
+        if dim_x + dim_y > REFERENCE_INPUTS and not few:
+            rule["critic_layernorm"] = True
         return rule
 
     def build(self, dim_x: int, dim_y: int) -> None:
