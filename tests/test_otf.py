@@ -246,19 +246,19 @@ def test_gradient_map_and_quadratic_form_are_exact_gradients():
 
 
 @pytest.mark.parametrize("variant", [dict(gradient_map=True), dict(affine=True), dict(ema_decay=0.99),
-                                     dict(critic_layernorm=True)])
+                                     dict(critic_layernorm=True, spinup_iters=300)])
 def test_map_variants_recover_the_gaussian_brenier_map(variant):
     """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights, a
-    normalised critic) still
-    learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior std on the bulk at
-    N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %; 2.6-3.2 % after 300, as the default).
-    Catches an option that is wired in
+    normalised critic) still learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior
+    std on the bulk at N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %; 2.6-3.2 % after 300, as
+    the default). The normalised critic converges more slowly at two inputs (8.7 % after 150), so it gets
+    300 (5-6 %; the rule uses it only above 15 inputs). Catches an option that is wired in
     but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
     updated: that map stays the identity, 100 % off)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(2000, np.random.default_rng(3))
     short = {**FAST, "spinup_iters": 150}   # half the budget of the default's test: the suite's time
-    xa = gf.filters.make("otf", seed=0, **short, **variant).assimilate(x, y, np.array([prob.y_obs]))
+    xa = gf.filters.make("otf", seed=0, **{**short, **variant}).assimilate(x, y, np.array([prob.y_obs]))
     exact = prob.ot_map(x, np.array([[prob.y_obs]]))
     bulk = np.abs(x[:, 0]) < 2.0
     rms = np.sqrt(np.mean((xa[bulk] - exact[bulk]) ** 2))
