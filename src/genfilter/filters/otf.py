@@ -103,10 +103,10 @@ class OTF(LearnedFilter):
           ones, any other the width rule's (so ``act="silu"`` alone restores the former networks).
         * Where the inputs are more than the reference's 15 and the pairs are not few (r ≥ 1):
           ``critic_layernorm``. Quadratic, 20 steps, mean aa-SW2 with / without it on the same seeds:
-          N = 10⁴, n = 40 (8 seeds) 0.544 / 0.559, n = 30 (5) 0.429 / 0.483, n = 20 (7) 0.397 / 0.397;
-          r = 1: n = 20, N = 2000 (4) 0.454 / 0.488, n = 30, N = 3000 (3) 0.626 / 0.642; better on 20 of
-          the 27 runs, by a median 0.024 (the means carry OTF's occasional runs whose mode weights drift,
-          with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
+          N = 10⁴, n = 40 (12 seeds) 0.561 / 0.577, n = 30 (5) 0.429 / 0.483, n = 20 (11) 0.391 /
+          0.414; r = 1: n = 20, N = 2000 (4) 0.454 / 0.488, n = 30, N = 3000 (3) 0.626 / 0.642; better on
+          24 of the 35 runs, by a median 0.027 (the means carry OTF's occasional runs whose mode weights
+          drift, with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
           with few pairs (n = 30, N = 10³, 3 seeds: 0.813 / 0.713), so neither changes.
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
