@@ -48,7 +48,7 @@ from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams",
            "Standardizer", "BUDGET_LEVELS",
-           "sized_settings", "pairs_per_input", "few_pairs_for_many_inputs", "input_width", "input_growth",
+           "sized_settings", "pairs_per_input", "many_inputs", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
@@ -183,12 +183,18 @@ def pairs_per_input(dim_x: int, dim_y: int, n_particles: int) -> float:
     return n_particles / (dim_x + dim_y) / REFERENCE_PAIRS_PER_INPUT
 
 
+def many_inputs(dim_x: int, dim_y: int) -> bool:
+    """More network inputs than at the measured size (n + m > 15): where the networks' form follows the
+    pairs per input (``few_pairs_for_many_inputs`` and OTF's normalised critic)."""
+    return dim_x + dim_y > REFERENCE_INPUTS
+
+
 def few_pairs_for_many_inputs(dim_x: int, dim_y: int, n_particles: int) -> bool:
     """The regime where a filter's network changes form, not only size: fewer pairs per input than at
     the measured size (r < 1) and more inputs than its 15 (quadratic n = 30 at N = 10^3, not Lorenz-63,
     not n = 10, not N = 10^4 up to n = 40). There the interpolants answer per coordinate
     (``interpolant.per_coordinate_rule``) and OTF's networks take a bounded activation (``OTF.size_rule``)."""
-    return dim_x + dim_y > REFERENCE_INPUTS and pairs_per_input(dim_x, dim_y, n_particles) < 1
+    return many_inputs(dim_x, dim_y) and pairs_per_input(dim_x, dim_y, n_particles) < 1
 
 
 def input_width(written: int, dim_x: int, dim_y: int, floor: int) -> int:

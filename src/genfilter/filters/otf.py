@@ -28,8 +28,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, REFERENCE_INPUTS, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams,
-                      TrainingParams, few_pairs_for_many_inputs, input_width, level_rate)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TrainingParams,
+                      few_pairs_for_many_inputs, input_width, level_rate, many_inputs)
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -116,7 +116,7 @@ class OTF(LearnedFilter):
             rule["act"] = act
             for key in cls.sized_widths:
                 rule[key] = input_width(getattr(base, key), dim_x, dim_y, rule[key])
-        if dim_x + dim_y > REFERENCE_INPUTS and not few:
+        if many_inputs(dim_x, dim_y) and not few:
             rule["critic_layernorm"] = True
         return rule
 
