@@ -112,6 +112,19 @@ def test_otf_normalises_its_critic_where_inputs_are_many_and_pairs_are_not_few()
     assert not gf.filters.make("otf").configure(40, 20, 10_000).layernorm            # the map stays plain
 
 
+def test_otf_takes_a_committee_where_it_normalises_its_critic():
+    """Two members where the inputs are many and the pairs are not few; one at n = 10 (the bench, the
+    compare, issue 12's size), with few pairs and on Lorenz-63; a user's value and sizing="fixed" win.
+    Catches the committee's doubled training switched on at the sizes measured without it."""
+    def at(n, N, **kw):
+        return gf.filters.make("otf", **kw).configure(n, n // 2, N).members
+
+    assert at(20, 10_000) == 2 and at(40, 10_000) == 2 and at(20, 2000) == 2
+    assert at(10, 1000) == 1 and at(10, 10_000) == 1 and at(30, 1000) == 1
+    assert gf.filters.make("otf").configure(3, 1, 10_000).members == 1                   # Lorenz-63
+    assert at(40, 10_000, members=1) == 1 and at(40, 10_000, sizing="fixed") == 1 and at(10, 1000, members=3) == 3
+
+
 def test_a_later_setting_at_its_default_leaves_run_keys_unchanged():
     """``field`` was added after the committed result stores were made: at "shared" it is not part of
     the hashed config, so those stores' runs keep their keys; the per-coordinate field is. Catches a
