@@ -11,6 +11,7 @@ dashed black, the truth dashed, error bars the standard error of the mean over s
 """
 from __future__ import annotations
 
+import textwrap
 import warnings
 import zlib
 from pathlib import Path
@@ -350,7 +351,9 @@ def sweep_figure(rows: Sequence[Mapping[str, Any]], path: str | Path, *, x: str,
     ax.set_ylabel("aa-SW2 (time average)")
     seeds = sorted({int(r["seeds"]) for r in good if np.isfinite(_num(r.get("seeds")))})
     if title or seeds:
-        ax.set_title(title or f"mean ± s.e. over {'/'.join(map(str, seeds))} seed(s)", fontsize=9)
+        # a long title (a sweep's, with its profile) on two lines, not clipped at the figure's edge
+        ax.set_title(textwrap.fill(title, 60) if title else f"mean ± s.e. over {'/'.join(map(str, seeds))} seed(s)",
+                     fontsize=9)
     handles, labels = ax.get_legend_handles_labels()
     last = ("sampling floor", "no online refinement")   # filters first, in palette order
     pairs = sorted(zip(handles, labels), key=lambda hl: hl[1] in last)
