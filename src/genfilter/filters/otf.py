@@ -98,7 +98,7 @@ class OTF(LearnedFilter):
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
         """The shared rule, the online rate for the budget, tanh where the pairs are few for many inputs, and a
-        normalised critic where the inputs are many and the pairs are not few.
+        normalised critic and a committee of two maps where the inputs are many and the pairs are not few.
 
         * Above the written online iterations the rate falls in proportion, so a higher level spends its
           iterations on a more precise step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2
@@ -122,6 +122,10 @@ class OTF(LearnedFilter):
           24 of the 35 runs, by a median 0.027 (the means carry OTF's occasional runs whose mode weights
           drift, with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
           with few pairs (n = 30, N = 10³, 3 seeds: 0.813 / 0.713), so neither changes.
+        * In the same regime: ``members=2``, a committee of two maps (module docstring). Quadratic, N = 10⁴,
+          20 steps, mean aa-SW2 with two members / one, same seeds: n = 40 (7 seeds) 0.441 / 0.543, n = 30
+          (3) 0.366 / 0.462, n = 20 (11) 0.346 / 0.391; better on 20 of the 21 runs, at twice the training.
+          At n = 10, N = 10³ (12 seeds: 0.429 / 0.455, within the noise) it does not pay its cost.
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
         act = base.act if "act" in given else "tanh"
