@@ -145,7 +145,8 @@ class OTF(LearnedFilter):
 
     def _analysis(self, x, y, y_obs, log_likelihood):
         """One member's analysis, or with ``members > 1`` the committee's: each member transports every
-        particle, and each particle keeps the output of one member, a fresh random split per step."""
+        particle (one network evaluation, cheap beside its training), and each particle keeps the output of
+        one member, in a fresh random split per step."""
         spinup = not self.built
         xa = super()._analysis(x, y, y_obs, log_likelihood)
         k = self.params.members
