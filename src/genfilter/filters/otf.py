@@ -122,9 +122,10 @@ class OTF(LearnedFilter):
           24 of the 35 runs, by a median 0.027 (the means carry OTF's occasional runs whose mode weights
           drift, with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
           with few pairs (n = 30, N = 10³, 3 seeds: 0.813 / 0.713), so neither changes.
-        * In the same regime: ``members=2``, a committee of two maps (module docstring). Quadratic, N = 10⁴,
-          20 steps, mean aa-SW2 with two members / one, same seeds: n = 40 (7 seeds) 0.441 / 0.543, n = 30
-          (3) 0.366 / 0.462, n = 20 (11) 0.346 / 0.391; better on 20 of the 21 runs, at twice the training.
+        * In the same regime: ``members=2``, a committee of two maps (module docstring). Quadratic, 20 steps,
+          mean aa-SW2 with two members / one, same seeds: N = 10⁴, n = 40 (12 seeds) 0.464 / 0.561, n = 30 (5)
+          0.361 / 0.429, n = 20 (11) 0.346 / 0.391; r = 1: n = 20, N = 2000 (4) 0.410 / 0.454, n = 30, N = 3000
+          (3) 0.527 / 0.626; better on 34 of the 35 runs, at twice the training.
           At n = 10, N = 10³ (12 seeds: 0.429 / 0.455, within the noise) it does not pay its cost.
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
