@@ -227,9 +227,8 @@ def test_critic_layernorm_normalises_the_critic_alone():
 def test_a_committee_carries_each_particle_by_one_independent_member():
     """``members=2``: every analysis particle is the output of exactly one of two maps, the filter's own
     (seed s) and a second trained alone from seed s + 1000 on the same pairs, about half each, in a fresh split
-    at every step; the training time counts both. Catches members that share networks or a seed (one output
-    for all), a split that leaves rows untransported, one that is not redrawn, and a committee that keys as
-    the single map."""
+    at every step. Catches members that share networks or a seed (one output for all), a split that leaves
+    rows untransported, one that is not redrawn, and a committee that keys as the single map."""
     from genfilter.filters.otf import MEMBER_SEED_STRIDE
 
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
@@ -276,11 +275,11 @@ def test_gradient_map_and_quadratic_form_are_exact_gradients():
                                      dict(critic_layernorm=True, spinup_iters=300), dict(members=2)])
 def test_map_variants_recover_the_gaussian_brenier_map(variant):
     """Each optional parameterisation (gradient map, affine path + quadratic critic, EMA weights, a
-    normalised critic, a committee of two maps) still learns the exact 1-D Gaussian Brenier map to within 10 % of the posterior
-    std on the bulk at N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %; 2.6-3.2 % after 300, as
-    the default). The normalised critic converges more slowly at two inputs (8.7 % after 150), so it gets
-    300 (5-6 %; the rule uses it only above 15 inputs). Catches an option that is wired in
-    but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
+    normalised critic, a committee of two maps) still learns the exact 1-D Gaussian Brenier map to within
+    10 % of the posterior std on the bulk at N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %, the
+    committee about 5 %; 2.6-3.2 % after 300, as the default). The normalised critic converges more slowly at
+    two inputs (8.7 % after 150), so it gets 300 (5-6 %; the rule uses it only above 15 inputs). Catches an
+    option that is wired in but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
     updated: that map stays the identity, 100 % off)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(2000, np.random.default_rng(3))
