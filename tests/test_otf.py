@@ -279,8 +279,8 @@ def test_map_variants_recover_the_gaussian_brenier_map(variant):
     10 % of the posterior std on the bulk at N = 2000 after 150 spin-up iterations (measured 4.5-5.4 %, the
     committee about 5 %; 2.6-3.2 % after 300, as the default). The normalised critic converges more slowly at
     two inputs (8.7 % after 150), so it gets 300 (5-6 %; the rule uses it only above 15 inputs). Catches an
-    option that is wired in but breaks training (e.g. a critic term left out of the critic's optimiser, or the EMA copy never
-    updated: that map stays the identity, 100 % off)."""
+    option that is wired in but breaks training (e.g. a critic term left out of the critic's optimiser, or the
+    EMA copy never updated: that map stays the identity, 100 % off)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(2000, np.random.default_rng(3))
     short = {**FAST, "spinup_iters": 150}   # half the budget of the default's test: the suite's time

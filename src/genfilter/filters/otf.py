@@ -148,12 +148,11 @@ class OTF(LearnedFilter):
         """One member's analysis, or with ``members > 1`` the committee's: each member transports every
         particle (one network evaluation, cheap beside its training), and each particle keeps the output of
         one member, in a fresh random split per step."""
-        spinup = not self.built
         xa = super()._analysis(x, y, y_obs, log_likelihood)
         k = self.params.members
         if k == 1:
             return xa
-        if spinup or len(self.others) != k - 1:   # the params are resolved now (configure at the spin-up)
+        if not self.others:   # the first analysis since reset(): the params are resolved now (configure)
             solo = self.params.replace(members=1)
             self.others = [OTF(device=self.device, seed=self.seed + MEMBER_SEED_STRIDE * i, params=solo)
                            for i in range(1, k)]
