@@ -142,7 +142,7 @@ class OTF(LearnedFilter):
 
     def _reset(self) -> None:
         super()._reset()
-        self.others: list[OTF] = []   # the committee's other members (members > 1), made at each spin-up
+        self.others: list[OTF] = []   # the committee's other members (members > 1), made at the first analysis
 
     def _analysis(self, x, y, y_obs, log_likelihood):
         """One member's analysis, or with ``members > 1`` the committee's: each member transports every
