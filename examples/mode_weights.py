@@ -67,7 +67,8 @@ def main() -> None:
     print(f"first analysis: mean |w - 1/2| {np.mean(np.abs(after[0] - 0.5)):.3f}")
     print(f"sd of the change at the online analyses {analysis_change.std():.3f}, at the forecasts "
           f"{forecast_change.std():.3f} (sampling noise of N particles ~ {0.5 / np.sqrt(args.N):.3f})")
-    print(f"mean |w - 1/2| over the steps {np.mean(np.abs(after - 0.5)):.3f}, at the last {np.mean(np.abs(after[-1] - 0.5)):.3f}")
+    print(f"mean |w - 1/2| over the steps {np.mean(np.abs(after - 0.5)):.3f}, "
+          f"at the last {np.mean(np.abs(after[-1] - 0.5)):.3f}")
 
 
 if __name__ == "__main__":
