@@ -5,7 +5,7 @@ only x_1^2, and the dynamics commute with the flip), so the exact posterior give
 A filter's weight of the truth's mode is the share of its particles whose block vector points to the
 truth's side, <x_block, truth_block> > 0. Exact Bayes on the filter's own ensemble leaves that share as
 it is, up to the sampling noise of N particles; so its change at each analysis is the analysis map's
-error, and the change at each forecast is the dynamics' (small: the flip hyperplane moves little).
+error, and the change at each forecast is the dynamics' (about the sampling noise where measured).
 
     python examples/mode_weights.py --filter otf --seed 0
     python examples/mode_weights.py --filter otf --seed 0 --set members=4 --set online_iters=12
@@ -16,12 +16,12 @@ deviation of the changes and the mean distance from 1/2 (docs/measurements.md, *
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 import genfilter as gf
 from genfilter.experiment.run import simulate_observations
+from genfilter.params import parse_value
 
 
 def truth_side_share(x: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -43,13 +43,12 @@ def main() -> None:
     import torch
     torch.set_num_threads(args.threads)
 
+    # typed against the filter's parameters, as `genfilter run --set` parses them
+    fields = gf.filters.get_class(args.filter).Params
     params = {}
     for item in args.set:
-        key, _, value = item.partition("=")
-        try:
-            params[key] = json.loads(value)
-        except json.JSONDecodeError:
-            params[key] = value
+        key, _, text = item.partition("=")
+        params[key] = parse_value(fields, key, text)
     model = gf.models.make("quadratic", dim=args.dim)
     flt = gf.filters.make(args.filter, seed=args.seed, **params)
     truth, obs = simulate_observations(model, args.steps, args.seed)

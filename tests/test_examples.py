@@ -35,9 +35,10 @@ def test_truth_side_share_counts_each_block_against_its_own_truth():
 
 
 def test_mode_weights_script_runs_and_reports_both_changes():
-    """The script end to end on a small cheap run (EnKF, n = 2, N = 100, 3 steps)."""
+    """The script end to end on a small cheap run (EnKF, n = 2, N = 100, 3 steps), a typed --set included."""
     out = subprocess.run([sys.executable, str(EXAMPLES / "mode_weights.py"), "--filter", "enkf", "--dim", "2",
-                          "-N", "100", "--steps", "3", "--seed", "1"], capture_output=True, text=True, check=True)
+                          "-N", "100", "--steps", "3", "--seed", "1", "--set", "inflation=1.0"],
+                         capture_output=True, text=True, check=True)
     assert "sd of the change at the online analyses" in out.stdout
     steps = [ln for ln in out.stdout.splitlines() if ln.split() and ln.split()[0].isdigit()]
     assert len(steps) == 3 and all("->" in ln for ln in steps)
