@@ -229,7 +229,7 @@ def test_a_committee_carries_each_particle_by_one_independent_member():
     (seed s) and a second trained alone from seed s + 1000 on the same pairs, about half each, in a fresh split
     at every step. Catches members that share networks or a seed (one output for all), a split that leaves
     rows untransported, one that is not redrawn, and a committee that keys as the single map."""
-    from genfilter.filters.otf import MEMBER_SEED_STRIDE
+    from genfilter.filters.learned import MEMBER_SEED_STRIDE
 
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(400, np.random.default_rng(3))

@@ -47,12 +47,13 @@ from .base import Filter, FilterParams
 from .enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams",
-           "Standardizer", "BUDGET_LEVELS",
+           "Standardizer", "BUDGET_LEVELS", "MEMBER_SEED_STRIDE",
            "sized_settings", "pairs_per_input", "many_inputs", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
            "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE"]
 
 BUDGET_LEVELS = (0, 1, 4, 16)
+MEMBER_SEED_STRIDE = 1000   # member i of a committee (members > 1) draws from seed + i * MEMBER_SEED_STRIDE
 DECORRELATE = ("auto", True, False)
 
 
@@ -106,6 +107,11 @@ class TrainingParams(FilterParams):
     sizing: str = param("auto", choices=("auto", "fixed"),
                         doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
                             "filter's size_rule; fixed: the defaults as written, at every size")
+    members: int = param(1, lo=1, hi=16, keyless_default=True,
+                         doc="a committee of K copies of the filter, independently initialised and trained on the "
+                             "same pairs, each carrying a fresh random 1/K of the particles at every step: their "
+                             "errors in weighing a posterior's modes are independent, so the mixture's are "
+                             "smaller (K x the training; README)")
 
     def batch(self, spinup: bool) -> int:
         """Mini-batch size of the spin-up (``True``) or online (``False``) regime."""
@@ -449,6 +455,7 @@ class LearnedFilter(Filter):
         self.explicit = (frozenset(f.name for f in dataclasses.fields(self.params)) if params is not None
                          else frozenset(overrides))
         self.nominal = self.params
+        self.resolved = False   # True for a committee's member (_member), whose settings are not re-sized
 
     # -- size-following settings ----------------------------------------------------------------
     @classmethod
@@ -484,6 +491,8 @@ class LearnedFilter(Filter):
         """Resolve ``sizing="auto"`` for this problem: every setting the user did not give (by
         override or preset) takes the value of :meth:`size_rule`. Called by ``run`` before the
         first step (so records hold the resolved settings) and by the first analysis otherwise."""
+        if self.resolved:   # a committee member: the settings are its filter's, already resolved
+            return self.params
         rule = {} if self.nominal.sizing == "fixed" else _call_size_rule(self, dim_x, dim_y, n_particles)
         self.params = self.nominal.replace(**{k: v for k, v in rule.items() if k not in self.explicit})
         return self.params
@@ -491,6 +500,7 @@ class LearnedFilter(Filter):
     # -- shared driver --------------------------------------------------------------------------
     def _reset(self) -> None:
         self.built = False
+        self.others: list[LearnedFilter] = []   # a committee's other members (members > 1), made at the first analysis
         self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
         self.dims: tuple[int, int] | None = None
         self.decorrelated: bool | None = None   # decided at the first analysis (_decide_decorrelation)
@@ -503,6 +513,36 @@ class LearnedFilter(Filter):
         return torch.as_tensor(np.asarray(a, dtype=np.float32), device=self.device)
 
     def _analysis(self, x, y, y_obs, log_likelihood):
+        """This filter's analysis, or with ``members = K > 1`` the committee's: K copies trained alike on the same
+        pairs from seeds ``seed + i * MEMBER_SEED_STRIDE`` each transport every particle (one network
+        evaluation or one simulation, cheap beside the training), and each particle keeps the output of one
+        of them, in a fresh random split per step."""
+        xa = self._member_analysis(x, y, y_obs, log_likelihood)
+        k = self.params.members
+        if k == 1:
+            return xa
+        if not self.others:   # the first analysis since reset(): the params are resolved now (configure)
+            self.others = [self._member(i) for i in range(1, k)]
+        outs = [xa] + [m.assimilate(x, y, y_obs, log_likelihood) for m in self.others]
+        groups = np.array_split(self.rng.permutation(x.shape[0]), k)
+        for out, rows in zip(outs[1:], groups[1:]):
+            xa[rows] = out[rows]
+        for key in ("train_seconds", "transport_seconds"):
+            self.info[key] += sum(m.info[key] for m in self.others)
+        self.info["members"] = k
+        return xa
+
+    def _member(self, i: int) -> "LearnedFilter":
+        """Committee member i: this filter's resolved settings (as one member) from its own seed. It keeps
+        them as they are (the size rule has been applied once) and knows what the user gave, as the
+        filter does (SBF's diffusion reads it)."""
+        member = type(self)(device=self.device, seed=self.seed + MEMBER_SEED_STRIDE * i,
+                            params=self.params.replace(members=1))
+        member.explicit, member.resolved = self.explicit, True
+        return member
+
+    def _member_analysis(self, x, y, y_obs, log_likelihood):
+        """One filter's analysis: standardise, train (spin-up or warm start), transport, map back."""
         n, m = x.shape[1], y.shape[1]
         if self.dims is not None and self.dims != (n, m):
             raise ValueError(f"{self.name}: dimensions changed from {self.dims} to {(n, m)}; call reset()")

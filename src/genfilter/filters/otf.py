@@ -18,18 +18,18 @@ variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian,
 The analysis is one network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
 ``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
 
-With ``members = K > 1`` the filter is a committee: K independently initialised pairs of networks train on
-the same pairs, and each step every particle is carried by one of them, a fresh random 1/K of the ensemble
-each. Where a single map splits the particles between the modes of a posterior moves from step to step
-with its initialisation and mini-batches (README), and those errors of the members are independent, so the
-mixture's weights err less. It costs K times the training.
+With ``members = K > 1`` (every learned filter has it, :class:`~genfilter.filters.learned.LearnedFilter`) the
+filter is a committee: K independently initialised pairs of networks train on the same pairs, and each step
+every particle is carried by one of them, a fresh random 1/K of the ensemble each. Where a single map splits
+the particles between the modes of a posterior moves from step to step with its initialisation and
+mini-batches (README), and those errors of the members are independent, so the mixture's weights err less.
+It costs K times the training.
 """
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -40,7 +40,6 @@ from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter,
 
 __all__ = ["OTF", "OTFParams"]
 
-MEMBER_SEED_STRIDE = 1000   # member i of a committee draws from seed + i * MEMBER_SEED_STRIDE
 RULE_MEMBERS = 2            # the committee where the size rule sets one (OTF.size_rule)
 
 
@@ -74,10 +73,6 @@ class OTFParams(NetParams, TrainingParams, KernelParams):
                              "(without it the online steps collapsed Lorenz-63 ensembles)")
     affine: bool = param(False, doc="an affine path in T and a quadratic form in f (zero at start): the "
                                     "Gaussian case's exact map and critic, so the networks learn only the rest")
-    members: int = param(1, lo=1, hi=16, keyless_default=True,
-                         doc="a committee of independently initialised maps trained on the same pairs, each "
-                             "carrying a fresh random 1/K of the particles at every step: their errors in "
-                             "weighing the modes are independent, so the mixture's are smaller (K× the training)")
 
 
 class OTF(LearnedFilter):
@@ -139,31 +134,6 @@ class OTF(LearnedFilter):
             rule["critic_layernorm"] = True
             rule["members"] = RULE_MEMBERS
         return rule
-
-    def _reset(self) -> None:
-        super()._reset()
-        self.others: list[OTF] = []   # the committee's other members (members > 1), made at the first analysis
-
-    def _analysis(self, x, y, y_obs, log_likelihood):
-        """One member's analysis, or with ``members > 1`` the committee's: each member transports every
-        particle (one network evaluation, cheap beside its training), and each particle keeps the output of
-        one member, in a fresh random split per step."""
-        xa = super()._analysis(x, y, y_obs, log_likelihood)
-        k = self.params.members
-        if k == 1:
-            return xa
-        if not self.others:   # the first analysis since reset(): the params are resolved now (configure)
-            solo = self.params.replace(members=1)
-            self.others = [OTF(device=self.device, seed=self.seed + MEMBER_SEED_STRIDE * i, params=solo)
-                           for i in range(1, k)]
-        outs = [xa] + [m.assimilate(x, y, y_obs, log_likelihood) for m in self.others]
-        groups = np.array_split(self.rng.permutation(x.shape[0]), k)
-        for out, rows in zip(outs[1:], groups[1:]):
-            xa[rows] = out[rows]
-        for key in ("train_seconds", "transport_seconds"):
-            self.info[key] += sum(m.info[key] for m in self.others)
-        self.info["members"] = k
-        return xa
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
