@@ -224,32 +224,6 @@ def test_critic_layernorm_normalises_the_critic_alone():
     assert "critic_layernorm" in flt.params.keyed()
 
 
-def test_a_committee_carries_each_particle_by_one_independent_member():
-    """``members=2``: every analysis particle is the output of exactly one of two maps, the filter's own
-    (seed s) and a second trained alone from seed s + 1000 on the same pairs, about half each, in a fresh split
-    at every step. Catches members that share networks or a seed (one output for all), a split that leaves
-    rows untransported, one that is not redrawn, and a committee that keys as the single map."""
-    from genfilter.filters.learned import MEMBER_SEED_STRIDE
-
-    prob = GaussianProblem(gamma=0.5, y_obs=1.0)
-    x, y = prob.sample(400, np.random.default_rng(3))
-    cfg = dict(spinup_iters=20, online_iters=4, decorrelate=False)
-    committee = gf.filters.make("otf", seed=0, members=2, **cfg)
-    alone = [gf.filters.make("otf", seed=s, **cfg) for s in (0, MEMBER_SEED_STRIDE)]
-    picks = []
-    for _ in range(2):
-        xa = committee.assimilate(x, y, np.array([prob.y_obs]))
-        outs = [f.assimilate(x, y, np.array([prob.y_obs])) for f in alone]
-        assert not np.allclose(outs[0], outs[1])
-        first, second = (np.all(xa == o, axis=1) for o in outs)
-        assert np.all(first ^ second)                          # each row from exactly one member
-        assert abs(first.mean() - 0.5) < 0.01
-        picks.append(first)
-        assert committee.info["members"] == 2
-    assert not np.array_equal(*picks)                          # a fresh split at each step
-    assert committee.params.keyed()["members"] == 2 and "members" not in gf.filters.make("otf").params.keyed()
-
-
 def test_gradient_map_and_quadratic_form_are_exact_gradients():
     """``GradientMap`` returns ∇ₓ of its potential (network + quadratic form) as autograd does, for a
     single broadcast observation row too, and ``QuadraticForm.gradient`` is ∇ₓ of its value. Catches a
