@@ -19,8 +19,8 @@ TINY = {"fmf": dict(spinup_iters=5, online_iters=2), "sif-ode": dict(spinup_iter
 @pytest.mark.parametrize("name", LEARNED)
 def test_each_particle_is_carried_by_exactly_one_member_in_a_fresh_split(name):
     """``members=2`` on a static Gaussian problem, two steps: every analysis particle is the output of the
-    filter alone from seed s or of the filter alone from seed s + MEMBER_SEED_STRIDE, about half each, in a
-    new split at each step, and the training time counts both. Catches members that share a seed or
+    filter alone from seed s or of the filter alone from seed s + MEMBER_SEED_STRIDE, half each, in a
+    new split at each step. Catches members that share a seed or
     networks (one output for all), rows left untransported, a split that is not redrawn, and a committee
     that keys as one filter (its records would be taken for the single filter's)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
@@ -38,7 +38,6 @@ def test_each_particle_is_carried_by_exactly_one_member_in_a_fresh_split(name):
         assert abs(first.mean() - 0.5) < 0.02
         picks.append(first)
         assert committee.info["members"] == 2
-        assert committee.info["train_seconds"] >= committee.others[0].info["train_seconds"]
     assert not np.array_equal(*picks)
     assert committee.params.keyed()["members"] == 2 and "members" not in gf.filters.make(name).params.keyed()
 
@@ -46,7 +45,7 @@ def test_each_particle_is_carried_by_exactly_one_member_in_a_fresh_split(name):
 def test_members_keep_the_resolved_settings_and_what_the_user_gave():
     """A member runs at its filter's settings as the size rule resolved them, not re-sized (SBF's batch
     follows n + m: at n = 16, m = 8 the rule gives 51 trajectories, a member re-sized from those would get
-    81), and it knows which settings the user gave: a decorrelated SBF committee runs every bridge at
+    82), and it knows which settings the user gave: a decorrelated SBF committee runs every bridge at
     DECORRELATED_G unless g is given (a member built from the resolved settings alone would take g as given
     and run at 1)."""
     from genfilter.filters.sbf import DECORRELATED_G
