@@ -21,7 +21,7 @@ import numpy as np
 
 import genfilter as gf
 from genfilter.experiment.run import simulate_observations
-from genfilter.params import parse_value
+from genfilter.params import parse_settings
 
 
 def truth_side_share(x: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -44,11 +44,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     # typed against the filter's parameters, as `genfilter run --set` parses them
-    fields = gf.filters.get_class(args.filter).Params
-    params = {}
-    for item in args.set:
-        key, _, text = item.partition("=")
-        params[key] = parse_value(fields, key, text)
+    params = parse_settings(gf.filters.get_class(args.filter).Params, args.set)
     model = gf.models.make("quadratic", dim=args.dim)
     flt = gf.filters.make(args.filter, seed=args.seed, **params)
     truth, obs = simulate_observations(model, args.steps, args.seed)

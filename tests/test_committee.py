@@ -10,10 +10,9 @@ from genfilter.filters.learned import MEMBER_SEED_STRIDE
 from genfilter.problems import GaussianProblem
 
 LEARNED = ("fmf", "sif-ode", "sif-sde", "otf", "krf", "sbf")
-# the smallest training that still gives each member distinct networks
-TINY = {"fmf": dict(spinup_iters=5, online_iters=2), "sif-ode": dict(spinup_iters=5, online_iters=2),
-        "sif-sde": dict(spinup_iters=5, online_iters=2), "otf": dict(spinup_iters=5, online_iters=2),
-        "krf": dict(spinup_iters=5, online_iters=2), "sbf": dict(spinup_iters=5, online_iters=2, spinup_stages=1)}
+# the smallest training that still gives each member distinct networks (SBF: one IPF stage of it)
+TINY = dict(spinup_iters=5, online_iters=2)
+EXTRA = {"sbf": dict(spinup_stages=1)}
 
 
 @pytest.mark.parametrize("name", LEARNED)
@@ -25,7 +24,7 @@ def test_each_particle_is_carried_by_exactly_one_member_in_a_fresh_split(name):
     that keys as one filter (its records would be taken for the single filter's)."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(300, np.random.default_rng(3))
-    cfg = {**TINY[name], "decorrelate": False}
+    cfg = {**TINY, **EXTRA.get(name, {}), "decorrelate": False}
     committee = gf.filters.make(name, seed=0, members=2, **cfg)
     alone = [gf.filters.make(name, seed=s, **cfg) for s in (0, MEMBER_SEED_STRIDE)]
     picks = []
@@ -70,7 +69,7 @@ def test_reset_forgets_the_members():
     Catches members kept (warm) across a reset, whose second run would differ from the first."""
     prob = GaussianProblem(gamma=0.5, y_obs=1.0)
     x, y = prob.sample(200, np.random.default_rng(1))
-    flt = gf.filters.make("fmf", seed=2, members=3, **TINY["fmf"])
+    flt = gf.filters.make("fmf", seed=2, members=3, **TINY)
     first = [flt.assimilate(x, y, np.array([1.0])) for _ in range(2)]
     flt.reset()
     again = [flt.assimilate(x, y, np.array([1.0])) for _ in range(2)]

@@ -221,6 +221,21 @@ def test_python_api_rejects_bad_values_in_one_clear_message():
         gf.filters.make("fmf", budget=True)
 
 
+def test_set_options_parse_typed_against_the_filter_and_name_what_is_wrong():
+    """``parse_settings`` (the tune command's and the examples' ``--set``): each value typed as its parameter,
+    a missing '=' or an unknown key refused by name. Catches values left as strings (an int compared with a
+    str later) and a typo passed on silently."""
+    from genfilter.params import parse_settings
+
+    cls = gf.filters.get_class("sbf").Params
+    assert parse_settings(cls, ["members=2", "g=0.5", "confine=false", "kernel=regression"]) == \
+        {"members": 2, "g": 0.5, "confine": False, "kernel": "regression"}
+    with pytest.raises(ValueError, match="expects key=value"):
+        parse_settings(cls, ["members"])
+    with pytest.raises(ValueError, match="unknown parameter 'memebrs'"):
+        parse_settings(cls, ["memebrs=2"])
+
+
 def test_enkf_with_a_constant_observation_is_not_a_linalg_error():
     """A component of y that does not vary over the ensemble (C_yy singular) gets no weight."""
     rng = np.random.default_rng(0)

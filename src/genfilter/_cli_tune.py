@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
 __all__ = ["add_parsers"]
 
@@ -44,18 +43,12 @@ def _space_overrides(items) -> dict[str, str]:
 def _setup(args, stage: int | None = None):
     from . import filters as gff
     from .experiment.tune import TuneSetup, stage1_incumbent
-    from .params import parse_value
+    from .params import parse_settings
 
     gff.get_class(args.filter)
     stage = stage or (1 if args.action == "stage1" else 2)
     budget = getattr(args, "budget", None)
-    base: dict[str, Any] = {}
-    cls = gff.get_class(args.filter).Params
-    for item in getattr(args, "set", None) or []:
-        if "=" not in item:
-            raise ValueError(f"--set expects key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        base[k] = parse_value(cls, k, v)
+    base = parse_settings(gff.get_class(args.filter).Params, getattr(args, "set", None) or [])
     kw = dict(filter=args.filter, stage=stage, budget=budget if stage == 2 else None,
               model=args.model, model_params={"dim": args.dim} if args.model in ("quadratic", "linear-gaussian")
               else {}, n_particles=args.N, n_steps=args.steps, stage1_steps=args.stage1_steps, seeds=args.seeds,

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-__all__ = ["Params", "param", "like", "parse_value", "Dim", "log_range", "linear_range", "int_range", "choice"]
+__all__ = ["Params", "param", "like", "parse_value", "parse_settings", "Dim", "log_range", "linear_range", "int_range", "choice"]
 
 
 _NO_VALUE = object()
@@ -132,6 +132,17 @@ class Params:
         """(name, default, allowed, doc) for every parameter: used by ``genfilter`` help output."""
         return [(f.name, f.default, _allowed(f), f.metadata.get("doc", ""))
                 for f in dataclasses.fields(cls)]
+
+
+def parse_settings(cls: type[Params], items: Sequence[str]) -> dict[str, Any]:
+    """``key=value`` strings (repeated ``--set`` options) -> a dict typed against ``cls`` by :func:`parse_value`."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        key, text = item.split("=", 1)
+        out[key] = parse_value(cls, key, text)
+    return out
 
 
 def parse_value(cls: type[Params], name: str, text: str) -> Any:
