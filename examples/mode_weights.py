@@ -20,7 +20,7 @@ import argparse
 import numpy as np
 
 import genfilter as gf
-from genfilter.experiment.run import simulate_observations
+from genfilter.cycle import simulate_observations
 from genfilter.params import parse_settings
 
 

@@ -57,7 +57,7 @@ def decorrelated_cycle_ratio(name: str, *, dim: int, seed: int, n: int = 2000, s
     """Issue 12's linear-Gaussian cycle (m = dim / 2) with filter ``name`` at its defaults and ``seed``:
     checks that every step transported decorrelated pairs and returns the mean aa-SW2 over the mean
     Kalman floor (the bench's error/floor)."""
-    from genfilter.experiment.run import run
+    from genfilter.cycle import run
 
     model = gf.models.make("linear-gaussian", dim=dim, obs_dim=dim // 2)
     r = run(model, gf.filters.make(name, seed=seed), n, steps, seed=seed, keep_particles=False)

@@ -218,7 +218,7 @@ def test_per_coordinate_fields_beat_the_enkf_where_pairs_are_few():
     FMF at its defaults (the size rule's per-coordinate field at width 128) at most 0.8x the EnKF's mean
     aa-SW2 (measured 0.563 against 0.936; the shared field gave 1.017, above the EnKF). Catches a rule that
     stops choosing the per-coordinate field there, or a field that loses what it gained (about 6 minutes)."""
-    from genfilter.experiment.run import run
+    from genfilter.cycle import run
 
     model = gf.models.make("quadratic", dim=30)
     fmf = gf.filters.make("fmf", seed=0)

@@ -12,10 +12,10 @@ import genfilter
 # a module may import from its own rank or below; higher ranks sit on top
 RANK = {
     "_version": 0, "errors": 0, "_validate": 0, "_torch": 0, "params": 0, "resampling": 0,
-    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1,
+    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1, "structure": 1,
     "models": 2, "filters": 2,
     "reference": 3, "metrics": 3,
-    "plots": 4,
+    "plots": 4, "cycle": 4,
     "experiment": 5,
     "tuning": 6,
     "cli": 7, "_console": 7, "_cli_tune": 7,

@@ -272,7 +272,7 @@ def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
     (measured 3.88 with the defaults, whose smoothing biases a Gaussian posterior; 2.99 without it at
     online rate 10⁻³, which collapses Lorenz-63 ensembles; 4.42 at a constant 10⁻⁴ and 7.9 with a
     frozen map, neither of which follows the changing posterior)."""
-    from genfilter.experiment.run import run
+    from genfilter.cycle import run
 
     model = gf.models.make("linear-gaussian", dim=6, obs_dim=3)
     r = run(model, gf.filters.make("otf", seed=0, decorrelate=False), 2000, 10, seed=0, keep_particles=False)
@@ -313,7 +313,7 @@ def test_tanh_where_pairs_are_few_takes_otf_below_the_enkf():
     OTF at its defaults (the size rule's tanh at width 128) at most 0.8x the EnKF's mean aa-SW2 (measured
     0.685 against 0.936; with SiLU at 64 0.842, 0.90x, which fails it; checked). Catches a rule that stops
     choosing tanh there, or an OTF that loses what it gained (about a minute)."""
-    from genfilter.experiment.run import run
+    from genfilter.cycle import run
 
     model = gf.models.make("quadratic", dim=30)
     otf = gf.filters.make("otf", seed=0)

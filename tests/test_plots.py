@@ -10,7 +10,7 @@ from matplotlib.colors import to_hex
 from matplotlib.image import imread
 
 from genfilter import plots
-from genfilter.experiment.run import RunResult
+from genfilter.cycle import RunResult
 from genfilter.reference import Reference
 
 T, N = 5, 30

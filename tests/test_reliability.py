@@ -18,7 +18,7 @@ import genfilter as gf
 from genfilter.cli import main
 from genfilter.errors import DivergenceError, ModelOutputError
 from genfilter.experiment.driver import run_specs
-from genfilter.experiment.run import simulate_observations
+from genfilter.cycle import simulate_observations
 from genfilter.experiment.spec import RunSpec
 from genfilter.experiment.store import ResultStore
 from genfilter.params import Params

@@ -7,7 +7,7 @@ import pytest
 import genfilter as gf
 from genfilter.cli import main
 from genfilter.experiment.driver import run_specs
-from genfilter.experiment.run import simulate_observations
+from genfilter.cycle import simulate_observations
 from genfilter.experiment.spec import RunSpec, execute
 from genfilter.experiment.store import ResultStore, config_hash
 from genfilter.metrics import aa_sw2, rmse

@@ -13,7 +13,7 @@ pytest.importorskip("optuna")
 from genfilter import filters, models  # noqa: E402
 from genfilter.cli import main  # noqa: E402
 from genfilter.experiment import tune as T  # noqa: E402
-from genfilter.experiment.run import run  # noqa: E402
+from genfilter.cycle import run  # noqa: E402
 from genfilter.filters.learned import reuse_spinups  # noqa: E402
 
 TINY = {"spinup_iters": 40, "width": 16, "depth": 1, "batch_size": 64, "steps": 3}

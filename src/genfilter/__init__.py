@@ -12,7 +12,7 @@ passive_openmp()  # before anything imports torch: a core lost to another proces
 
 from ._version import __version__  # noqa: E402
 from . import experiment, filters, metrics, models, problems, reference
-from .experiment.run import AssimilationResult, RunResult, assimilate, run
+from .cycle import AssimilationResult, RunResult, assimilate, run
 
 __all__ = ["models", "filters", "metrics", "problems", "reference", "run", "RunResult", "assimilate", "AssimilationResult", "experiment", "__version__"]
 

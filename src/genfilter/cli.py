@@ -399,7 +399,7 @@ def cmd_assimilate(args) -> int:
     from ._torch import set_threads
     from .errors import GenfilterError
     from .experiment import observations as obsio
-    from .experiment.run import assimilate
+    from .cycle import assimilate
     from .experiment.spec import environment
 
     names = _filters(args.filter)

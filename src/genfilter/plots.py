@@ -24,7 +24,7 @@ from .metrics import mode_weight_noise
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from .experiment.run import RunResult
+    from .cycle import RunResult
 
 __all__ = ["PALETTE", "filter_color", "density_over_time", "lorenz_density", "sweep_figure", "switching_figure",
            "error_over_time", "records_error_over_time", "records_error_plot"]

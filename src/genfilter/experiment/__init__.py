@@ -1,8 +1,9 @@
-"""Experiments: one run (:func:`run`), filtering given data (:func:`assimilate`), run specs, the
-one driver (:func:`run_specs`), the result store, sweeps, and the records as a DataFrame (:func:`load`)."""
+"""Experiments: run specs, the one driver (:func:`run_specs`), the result store, sweeps, and the
+records as a DataFrame (:func:`load`). :func:`run`, :func:`assimilate` and their results live in
+:mod:`genfilter.cycle` and are re-exported here."""
+from ..cycle import AssimilationResult, RunResult, assimilate, run
 from .driver import run_specs
 from .load import load
-from .run import AssimilationResult, RunResult, assimilate, run
 from .spec import RunSpec, execute
 from .store import ResultStore
 from .sweep import load_sweep

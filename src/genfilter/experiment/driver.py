@@ -48,7 +48,7 @@ class _Planned:
 def prepare(specs: Sequence[RunSpec]) -> list[_Planned]:
     """Build and resolve every spec (``ValueError`` on the first bad one, naming it)."""
     from .. import reference as refmod
-    from .run import check_memory
+    from ..cycle import check_memory
 
     out = []
     for spec in specs:
@@ -64,7 +64,7 @@ def prepare(specs: Sequence[RunSpec]) -> list[_Planned]:
 def _reference(plan: _Planned, memo: dict, emit: Callable):
     """The shared reference of ``plan``'s group, computed once (progress as "reference" events)."""
     from .. import reference as refmod
-    from .run import check_memory, simulate_observations
+    from ..cycle import check_memory, simulate_observations
 
     if plan.group not in memo:
         spec, model = plan.spec, plan.model
@@ -85,7 +85,7 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
               scheduler: str | None = None, progress: Callable[[Event], None] | None = None) -> list[dict[str, Any]]:
     """Run ``specs``; return their records in spec order (stored ones read back, ``"skipped": True``).
 
-    ``keep=True`` adds the :class:`~genfilter.experiment.run.RunResult` (particles, reference)
+    ``keep=True`` adds the :class:`~genfilter.cycle.RunResult` (particles, reference)
     under ``"result"`` of each new record (kept in memory, not stored). ``executor="local"`` runs in
     this process (``workers=1``) or a pool of ``workers`` processes; ``"dask"`` submits to the Dask
     cluster at ``scheduler`` (or a new LocalCluster of ``workers`` processes). ``threads``: PyTorch

@@ -212,7 +212,7 @@ def _density_figures(out, fig_dir, sweeps, specs, records, store, profile) -> li
     """Paper Fig. density-quad and density-l63 from the stored ensembles of the seed-0 runs."""
     from .. import models, plots
     from .. import reference as refmod
-    from .run import RunResult, simulate_observations
+    from ..cycle import RunResult, simulate_observations
 
     def result_of(spec, rec):
         particles = store.read_particles(rec["hash"])

@@ -107,7 +107,7 @@ def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, re
     KeyboardInterrupt is not caught: an interrupted run leaves no record.
     """
     from .._torch import set_threads
-    from .run import run
+    from ..cycle import run
 
     if threads is not None:
         set_threads(threads)

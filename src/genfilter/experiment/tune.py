@@ -228,7 +228,7 @@ class Scorer:
     def _reference(self, model, seed: int):
         if seed not in self.references:
             from .. import reference as refmod
-            from .run import simulate_observations
+            from ..cycle import simulate_observations
 
             _, obs = simulate_observations(model, self.setup.steps, seed)
             self.references[seed] = refmod.compute(model, obs, size=self.setup.reference_size, seed=seed)
@@ -248,7 +248,7 @@ class Scorer:
     def score(self, settings: dict[str, Any], report: Callable[[int, float], None] | None = None) -> dict[str, Any]:
         """Mean aa-SW2 over the seeds (and per seed, paper protocol, error/floor, timings)."""
         from ..filters.learned import reuse_spinups
-        from .run import run
+        from ..cycle import run
 
         s = self.setup
         model, build = self.make(settings)
@@ -561,7 +561,7 @@ def compare_preset(name: str, presets: list[str], *, seeds, model: str = "quadra
     from .. import reference as refmod
     from ..filters.learned import reuse_spinups
     from ..presets import read_preset
-    from .run import simulate_observations
+    from ..cycle import simulate_observations
     from .spec import RunSpec, execute
     from .store import ResultStore
 

@@ -17,11 +17,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .._validate import check_array, check_int, first_partial_row
-from ..errors import DivergenceError
-from ..filters.base import Filter
-from ..metrics import aa_sw2, analysis_crossings, mode_weight_error, rmse, spread
-from ..models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
+from ._validate import check_array, check_int, first_partial_row
+from .errors import DivergenceError
+from .filters.base import Filter
+from .metrics import aa_sw2, analysis_crossings, mode_weight_error, rmse, spread
+from .models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
                            model_output)
 
 __all__ = ["RunResult", "AssimilationResult", "run", "assimilate", "simulate_observations", "streams"]
@@ -198,7 +198,7 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
     if reference is True:
         if not present.all():
             raise ValueError("reference=True needs every observation row (the reference skips no step)")
-        from .. import reference as refmod
+        from . import reference as refmod
 
         ref = refmod.compute(model, obs, size=reference_size, seed=seed)
     elif reference not in (False, None):
@@ -309,7 +309,7 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     if prior == "reference" and not reference:
         raise ValueError("prior='reference' needs a reference (reference=False given)")
     if reference is True:
-        from .. import reference as refmod
+        from . import reference as refmod
 
         refmod.check_size(model, reference_size)
         check_memory(model, n_particles, n_steps, keep_particles, refmod.resolved_size(model, reference_size))
@@ -387,7 +387,7 @@ def check_memory(model, n_particles: int, n_steps: int, keep_particles: bool, re
     n = model.dim_x
     need = 8.0 * n_particles * n * (4 + ((n_steps + 1) if keep_particles else 0))   # ensembles + temporaries
     need += 8.0 * n_steps * n * (10_000 + 4_000 + n)                                # reference summaries
-    from .. import reference as refmod
+    from . import reference as refmod
 
     method = refmod.method_for(model)
     cloud_dim = 2 if method == "block-sir" else n
