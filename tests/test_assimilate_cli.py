@@ -6,7 +6,10 @@ import pytest
 
 import genfilter as gf
 from genfilter.cli import main
-from genfilter.experiment import observations as obsio
+from genfilter.io import ensemble_times, read_observations, write_ensembles
+from genfilter.models.loading import load_model, observed_coordinates, state_names
+from genfilter.params import parse_params, parse_scalar
+from genfilter.plots import density_figure
 
 xr = pytest.importorskip("xarray")
 
@@ -241,32 +244,32 @@ def test_readers_npy_netcdf_and_blank_lines(tmp_path):
     initial time; an ISO-date time column is kept as datetimes."""
     vals = np.array([[0.1, 0.2], [np.nan, np.nan], [0.3, -0.4]])
     np.save(tmp_path / "y.npy", vals)
-    s = obsio.read_observations(tmp_path / "y.npy", 2)
+    s = read_observations(tmp_path / "y.npy", 2)
     assert list(s.missing) == [False, True, False] and list(s.time) == [1, 2, 3] and s.names == ["y1", "y2"]
     xr.Dataset({"observations": (("t", "sensor"), vals)}, coords={"t": [10.0, 20.0, 30.0], "sensor": ["a", "b"]}
                ).to_netcdf(tmp_path / "y.nc")
-    s = obsio.read_observations(tmp_path / "y.nc", 2)
+    s = read_observations(tmp_path / "y.nc", 2)
     np.testing.assert_array_equal(s.values, vals)
     assert s.names == ["a", "b"] and list(s.time) == [10, 20, 30] and s.time_name == "t"
     xr.Dataset({"a": ("time", vals[:, 0]), "b": ("time", vals[:, 1])}).to_netcdf(tmp_path / "cols.nc")
-    s = obsio.read_observations(tmp_path / "cols.nc", 2)
+    s = read_observations(tmp_path / "cols.nc", 2)
     np.testing.assert_array_equal(s.values, vals)
     assert s.names == ["a", "b"]
     (tmp_path / "one.csv").write_text("level\n1.5\n\n2.5\n\n")
-    s = obsio.read_observations(tmp_path / "one.csv", 1)
+    s = read_observations(tmp_path / "one.csv", 1)
     assert s.values[:, 0].tolist()[::2] == [1.5, 2.5] and list(s.missing) == [False, True, False]
     assert s.lines == [2, 3, 4]
     (tmp_path / "noheader.csv").write_text("1,2\n3,4\n")
-    assert obsio.read_observations(tmp_path / "noheader.csv", 2).values.tolist() == [[1, 2], [3, 4]]
+    assert read_observations(tmp_path / "noheader.csv", 2).values.tolist() == [[1, 2], [3, 4]]
     (tmp_path / "dates.csv").write_text("t,y\n2024-01-01,1\n2024-01-02,2\n")
-    s = obsio.read_observations(tmp_path / "dates.csv", 1)
-    assert s.time.dtype.kind == "M" and str(obsio.ensemble_times(s)[0]) == "2023-12-31"
+    s = read_observations(tmp_path / "dates.csv", 1)
+    assert s.time.dtype.kind == "M" and str(ensemble_times(s)[0]) == "2023-12-31"
     # a genfilter output file as input: the observations without the initial time
     model = gf.models.make("linear-gaussian", dim=2, obs_dim=2)
-    series = obsio.read_observations(tmp_path / "y.npy", 2)
+    series = read_observations(tmp_path / "y.npy", 2)
     res = gf.assimilate(model, gf.filters.make("enkf"), series.values, n_particles=10, keep="last")
-    obsio.write_ensembles(res, series, tmp_path / "ens.nc", config={"seed": 0})
-    back = obsio.read_observations(tmp_path / "ens.nc", 2)
+    write_ensembles(res, series, tmp_path / "ens.nc", config={"seed": 0})
+    back = read_observations(tmp_path / "ens.nc", 2)
     np.testing.assert_array_equal(back.values, vals)
     assert list(back.time) == [1, 2, 3]
 
@@ -278,10 +281,10 @@ def test_without_xarray_the_ensembles_go_to_npz(tmp_path, monkeypatch):
 
     model = gf.models.make("linear-gaussian", dim=2, obs_dim=1)
     np.save(tmp_path / "y.npy", np.array([0.1, np.nan, 0.3]))
-    series = obsio.read_observations(tmp_path / "y.npy", 1)
+    series = read_observations(tmp_path / "y.npy", 1)
     res = gf.assimilate(model, gf.filters.make("enkf"), series.values, n_particles=10)
     monkeypatch.setitem(sys.modules, "xarray", None)
-    out = obsio.write_ensembles(res, series, tmp_path / "ens.nc", config={"seed": 0})
+    out = write_ensembles(res, series, tmp_path / "ens.nc", config={"seed": 0})
     assert out.suffix == ".npz"
     with np.load(out) as z:
         np.testing.assert_array_equal(z["particles"], res.particles)
@@ -289,7 +292,7 @@ def test_without_xarray_the_ensembles_go_to_npz(tmp_path, monkeypatch):
         assert json.loads(str(z["config"])) == {"seed": 0}
     (tmp_path / "y.nc").write_text("")
     with pytest.raises(ValueError, match="reading NetCDF needs xarray"):
-        obsio.read_observations(tmp_path / "y.nc", 1)
+        read_observations(tmp_path / "y.nc", 1)
 
 
 def test_failed_run_is_a_record_and_exit_1(tmp_path, csv_file, model_file, capsys):
@@ -305,24 +308,24 @@ def test_failed_run_is_a_record_and_exit_1(tmp_path, csv_file, model_file, capsy
 
 
 def test_param_values_models_and_observed_coordinates(tmp_path, model_file):
-    pv = obsio.parse_param_value
+    pv = parse_scalar
     assert (pv("3"), pv("0.5"), pv("1e-3"), pv("true"), pv("False"), pv("[1, 2]"), pv("none"), pv("rk4")) == \
         (3, 0.5, 1e-3, True, False, [1, 2], None, "rk4")
-    assert obsio.parse_params(["a=1", "b=x=y"]) == {"a": 1, "b": "x=y"}
+    assert parse_params(["a=1", "b=x=y"]) == {"a": 1, "b": "x=y"}
     for bad, match in ((["a"], "key=value"), (["a=1", "a=2"], "twice"), (["1a=2"], "not a parameter name")):
         with pytest.raises(ValueError, match=match):
-            obsio.parse_params(bad)
-    m = obsio.load_model(f"{model_file}:Drift", {"dim": 3})
+            parse_params(bad)
+    m = load_model(f"{model_file}:Drift", {"dim": 3})
     assert isinstance(m, gf.models.StateSpaceModel) and m.dim_x == 3
-    assert obsio.observed_coordinates(m) == [0, None] and obsio.state_names(m) == ["x1", "x2", "x3"]
-    assert obsio.observed_coordinates(gf.models.make("lorenz63")) == [2]
-    assert obsio.observed_coordinates(gf.models.make("linear-gaussian", dim=3, obs_dim=2)) == [0, 1]
-    assert obsio.observed_coordinates(gf.models.make("quadratic", dim=4)) is None
+    assert observed_coordinates(m) == [0, None] and state_names(m) == ["x1", "x2", "x3"]
+    assert observed_coordinates(gf.models.make("lorenz63")) == [2]
+    assert observed_coordinates(gf.models.make("linear-gaussian", dim=3, obs_dim=2)) == [0, 1]
+    assert observed_coordinates(gf.models.make("quadratic", dim=4)) is None
     m.observed_coordinates = (5, None)
     with pytest.raises(ValueError, match="observed_coordinates"):
-        obsio.observed_coordinates(m)
+        observed_coordinates(m)
     with pytest.raises(ValueError, match="name the class too"):
-        obsio.load_model(str(model_file))
+        load_model(str(model_file))
 
 
 def test_the_example_model_and_csv_load(tmp_path):
@@ -330,12 +333,12 @@ def test_the_example_model_and_csv_load(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1] / "examples" / "own_data"
-    model = obsio.load_model(f"{root / 'model.py'}:Pendulum", {"dt": 0.1})
-    series = obsio.read_observations(root / "observations.csv", model.dim_y, model_name=model.name)
+    model = load_model(f"{root / 'model.py'}:Pendulum", {"dt": 0.1})
+    series = read_observations(root / "observations.csv", model.dim_y, model_name=model.name)
     assert series.time_name == "time" and series.missing.sum() >= 2 and series.names == ["angle", "omega_sq"]
     res = gf.assimilate(model, gf.filters.make("sir"), series.values, n_particles=200, keep="moments")
     assert np.isfinite(res.mean).all() and list(res.assimilated) == list(~series.missing)
-    png, fig = obsio.density_figure(res, series, tmp_path / "d.png", model=model, names=obsio.state_names(model),
+    png, fig = density_figure(res, series, tmp_path / "d.png", model=model, names=state_names(model),
                                     return_figure=True)
     assert png.stat().st_size > 0
     gids = {a.get_gid() for ax in fig.axes for a in ax.get_children()}

@@ -98,13 +98,16 @@ def test_auto_decorrelation_ends_for_good_once_the_pairs_stop_looking_gaussian()
 
 
 def test_decorrelate_reads_auto_and_true_false_from_the_command_line():
-    """``--set decorrelate=...`` takes "auto" and the usual true/false words, and a bad word names the
-    allowed values (catches "auto" read as a boolean, or a message that says "as str")."""
+    """``--set decorrelate=...`` takes "auto" and the one set of boolean words (true/false, 1/0, any case), and
+    another word (on/off included) names the allowed values (catches "auto" read as a boolean, or a message
+    that says "as str")."""
     from genfilter.filters.otf import OTFParams
     from genfilter.params import parse_value
 
-    assert [parse_value(OTFParams, "decorrelate", t) for t in ("auto", "true", "off", "1")] == ["auto", True, False, True]
-    with pytest.raises(ValueError, match="one of 'auto', True, False"):
-        parse_value(OTFParams, "decorrelate", "maybe")
+    assert [parse_value(OTFParams, "decorrelate", t) for t in ("auto", "true", "FALSE", "1", "0")] == \
+        ["auto", True, False, True, False]
+    for word in ("maybe", "off"):
+        with pytest.raises(ValueError, match="one of 'auto', True, False"):
+            parse_value(OTFParams, "decorrelate", word)
     with pytest.raises(ValueError, match="invalid"):
         gf.filters.make("otf", decorrelate="yes")

@@ -12,7 +12,7 @@ import genfilter
 # a module may import from its own rank or below; higher ranks sit on top
 RANK = {
     "_version": 0, "errors": 0, "_validate": 0, "_torch": 0, "params": 0, "resampling": 0,
-    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1, "structure": 1,
+    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1, "structure": 1, "io": 1,
     "models": 2, "filters": 2,
     "reference": 3, "metrics": 3,
     "plots": 4, "cycle": 4,

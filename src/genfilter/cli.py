@@ -398,9 +398,13 @@ def cmd_assimilate(args) -> int:
     from ._console import progress_bar, warn
     from ._torch import set_threads
     from .errors import GenfilterError
-    from .experiment import observations as obsio
+    from . import plots
     from .cycle import assimilate
     from .experiment.spec import environment
+    from .experiment.store import write_record
+    from .io import read_initial_ensemble, read_observations, write_ensembles
+    from .models.loading import load_model, observed_coordinates, state_names
+    from .params import parse_params
 
     names = _filters(args.filter)
     if len(names) != 1:
@@ -411,11 +415,11 @@ def cmd_assimilate(args) -> int:
         if not gff.get_class(name).has_budget:
             raise UsageError(f"--budget: filter {name!r} has no online budget (learned filters only)")
         sets["budget"] = args.budget
-    model_params = obsio.parse_params(args.model_param)
-    model = obsio.load_model(args.model, model_params)
-    obsio.observed_coordinates(model)          # a bad declaration fails now, not at the figure
-    series = obsio.read_observations(args.observations, model.dim_y, model_name=model.name)
-    x0 = obsio.read_initial_ensemble(args.x0, args.N, model.dim_x) if args.x0 else None
+    model_params = parse_params(args.model_param)
+    model = load_model(args.model, model_params)
+    observed_coordinates(model)          # a bad declaration fails now, not at the figure
+    series = read_observations(args.observations, model.dim_y, model_name=model.name)
+    x0 = read_initial_ensemble(args.x0, args.N, model.dim_x) if args.x0 else None
     n_particles = len(x0) if x0 is not None else (args.N or 1000)
     flt = gff.make(name, device=args.device, seed=args.seed, preset=_preset_of(args.preset, [name])[name], **sets)
     if flt.requires_likelihood and not model.has_likelihood:
@@ -423,7 +427,7 @@ def cmd_assimilate(args) -> int:
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(model.name)).strip("_") or "model"
     out = _prepare_out(Path(args.out or f"results/assimilate-{safe}-{name}-N{n_particles}-s{args.seed}"))
     set_threads(args.threads)
-    state = obsio.state_names(model)
+    state = state_names(model)
     config = {"model": {"spec": args.model, "params": model_params, "config": model.config()},
               "filter": {"name": name, "params": flt.params.as_dict()}, "n_particles": n_particles,
               "seed": args.seed, "keep": args.keep, "device": flt.device,
@@ -446,11 +450,11 @@ def cmd_assimilate(args) -> int:
         warn(f"{name} failed: {reason} (record in {rec})")
         return 1
     wall = time.perf_counter() - t0
-    ens = obsio.write_ensembles(res, series, out / "ensembles.nc", config=config, names=state)
-    rec = obsio.write_record(res, series, out / "assimilate.json", config=config, names=state,
+    ens = write_ensembles(res, series, out / "ensembles.nc", config=config, names=state)
+    rec = write_record(res, series, out / "assimilate.json", config=config, names=state,
                              extra={"wall_seconds": wall, "ensembles": str(ens),
                                     "environment": environment(flt.device, args.threads)})
-    fig = obsio.density_figure(res, series, out / "density.png", model=model, names=state)
+    fig = plots.density_figure(res, series, out / "density.png", model=model, names=state)
     warn(f"wrote {ens}, {rec}, {fig} ({series.n_steps} steps, {int(series.missing.sum())} without data, "
          f"{wall:.1f} s)")
     return 0

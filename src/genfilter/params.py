@@ -4,15 +4,22 @@ Every filter declares its hyper-parameters as a frozen dataclass deriving from :
 each field made with :func:`param`, which records the allowed range or choices. Construction
 validates every value, so a bad override fails at ``gf.filters.make`` with a ``ValueError`` that
 names the parameter and what is allowed, never deep inside training.
+
+Here too is the one parser of the command line's ``key=value`` options (``--set``, ``--model-param``,
+``tune --space``): :func:`parse_pairs` splits them (a missing ``=``, an empty key or a repeated key
+is refused), :func:`parse_value` types a value against a :class:`Params` field and
+:func:`parse_scalar` reads an untyped one. Booleans are ``true``/``false`` or ``1``/``0``, in any case.
 """
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-__all__ = ["Params", "param", "like", "parse_value", "parse_settings", "Dim", "log_range", "linear_range", "int_range", "choice"]
+__all__ = ["Params", "param", "like", "parse_bool", "parse_pairs", "parse_scalar", "parse_params", "parse_value",
+           "parse_settings", "Dim", "log_range", "linear_range", "int_range", "choice"]
 
 
 _NO_VALUE = object()
@@ -134,19 +141,114 @@ class Params:
                 for f in dataclasses.fields(cls)]
 
 
-def parse_settings(cls: type[Params], items: Sequence[str]) -> dict[str, Any]:
-    """``key=value`` strings (repeated ``--set`` options) -> a dict typed against ``cls`` by :func:`parse_value`."""
-    out: dict[str, Any] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects key=value, got {item!r}")
-        key, text = item.split("=", 1)
-        out[key] = parse_value(cls, key, text)
+# -- key=value options: --set, --model-param, tune --space (one parser for all) ---------------------
+TRUE_WORDS = ("true", "1")
+FALSE_WORDS = ("false", "0")
+
+
+def parse_bool(text: str) -> bool:
+    """``true`` or ``1`` -> True, ``false`` or ``0`` -> False (case-insensitive, outer spaces ignored).
+
+    Raises
+    ------
+    ValueError
+        Any other word (yes/no/on/off included).
+    """
+    low = str(text).strip().lower()
+    if low in TRUE_WORDS or low in FALSE_WORDS:
+        return low in TRUE_WORDS
+    raise ValueError(f"cannot read {text!r} as a boolean; write true or false (or 1 or 0)")
+
+
+def parse_pairs(items: Sequence[str] | None, what: str = "--set") -> dict[str, str]:
+    """Split ``key=value`` strings at their first ``=``: ``["a=1", "b=x=y"]`` -> ``{"a": "1", "b": "x=y"}``.
+
+    Keys lose their outer spaces; values are kept as written.
+
+    Raises
+    ------
+    ValueError
+        One line naming ``what`` and the item: a missing ``=``, an empty key, or a key given twice.
+    """
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, text = str(item).partition("=")
+        key = key.strip()
+        if not sep:
+            raise ValueError(f"{what} expects key=value, got {item!r}")
+        if not key:
+            raise ValueError(f"{what} {item!r}: the key before '=' is empty")
+        if key in out:
+            raise ValueError(f"{what}: key {key!r} is given twice")
+        out[key] = text
     return out
 
 
+def parse_scalar(text: str) -> Any:
+    """An untyped value: bool (true/false), None (none/null), int, float, a JSON list, dict or string
+    where it looks like one, else the text itself.
+
+    ``"1"`` -> 1, ``"0.5"`` -> 0.5, ``"True"`` -> True, ``"[1, 2]"`` -> [1, 2], ``"rk4"`` -> "rk4". The
+    digits 1 and 0 stay integers here; they read as booleans only where the target is a boolean
+    (:func:`parse_value`).
+    """
+    s = str(text).strip()
+    low = s.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for conv in (int, float):
+        try:
+            return conv(s)
+        except ValueError:
+            pass
+    if s[:1] in "[{\"":
+        try:
+            return json.loads(s)
+        except json.JSONDecodeError:
+            pass
+    return text
+
+
+def parse_params(items: Sequence[str] | None, what: str = "--model-param") -> dict[str, Any]:
+    """``["dt=0.1", "names=[1,2]"]`` -> ``{"dt": 0.1, "names": [1, 2]}``, each value by :func:`parse_scalar`.
+
+    Raises
+    ------
+    ValueError
+        As :func:`parse_pairs`, and for a key that is not a Python identifier.
+    """
+    out: dict[str, Any] = {}
+    for key, text in parse_pairs(items, what).items():
+        if not key.isidentifier():
+            raise ValueError(f"{what} {key}={text}: {key!r} is not a parameter name")
+        out[key] = parse_scalar(text)
+    return out
+
+
+def parse_settings(cls: type[Params], items: Sequence[str] | None, what: str = "--set") -> dict[str, Any]:
+    """``key=value`` strings (repeated ``--set`` options) -> a dict typed against ``cls`` by :func:`parse_value`.
+
+    Raises
+    ------
+    ValueError
+        As :func:`parse_pairs`, for a key ``cls`` does not have, or a value of the wrong type.
+    """
+    return {key: parse_value(cls, key, text) for key, text in parse_pairs(items, what).items()}
+
+
 def parse_value(cls: type[Params], name: str, text: str) -> Any:
-    """Convert the string ``text`` (from ``--set name=text``) to the type of ``cls.name``."""
+    """Convert the string ``text`` (from ``--set name=text``) to the type of ``cls.name``.
+
+    A named choice is taken as written; a boolean reads :func:`parse_bool`'s words; an integer
+    accepts an integral float (``1e3``).
+
+    Raises
+    ------
+    ValueError
+        An unknown ``name``, or a ``text`` that is not of the parameter's type.
+    """
     fields = {f.name: f for f in dataclasses.fields(cls)}
     if name not in fields:
         raise ValueError(f"{cls._owner()}: unknown parameter {name!r}; known: {', '.join(sorted(fields))}")
@@ -156,10 +258,7 @@ def parse_value(cls: type[Params], name: str, text: str) -> Any:
         return text
     try:
         if isinstance(default, bool) or any(isinstance(c, bool) for c in choices):
-            low = text.strip().lower()
-            if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
-                raise ValueError
-            return low in ("1", "true", "yes", "on")
+            return parse_bool(text)
         if isinstance(default, int):
             return int(float(text)) if float(text) == int(float(text)) else float(text)
         if isinstance(default, float):
@@ -217,21 +316,12 @@ class Dim:
         kind, _, rest = text.partition(":")
         try:
             if kind == "choice":
-                return cls("choice", choices=tuple(_scalar(c) for c in rest.split(",") if c != ""))
+                return cls("choice", choices=tuple(parse_scalar(c) for c in rest.split(",") if c != ""))
             lo, hi = rest.split(":")
             return cls(kind, float(lo), float(hi))
         except ValueError as exc:
             raise ValueError(f"cannot read search-space dimension {text!r} ({exc}); write e.g. log:1e-4:1e-2, "
                              "int:1:4, int-log:32:512, linear:0:0.3 or choice:0,0.001,0.01") from None
-
-
-def _scalar(text: str) -> Any:
-    for conv in (int, float):
-        try:
-            return conv(text)
-        except ValueError:
-            pass
-    return {"true": True, "false": False}.get(text.lower(), text)
 
 
 def log_range(lo: float, hi: float) -> Dim:

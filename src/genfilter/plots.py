@@ -19,15 +19,19 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from .io import ensemble_times
 from .metrics import mode_weight_noise
+from .models.loading import observed_coordinates
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from .cycle import RunResult
+    from .io import ObservationSeries
+    from .models.base import StateSpaceModel
 
 __all__ = ["PALETTE", "filter_color", "density_over_time", "lorenz_density", "sweep_figure", "switching_figure",
-           "error_over_time", "records_error_over_time", "records_error_plot"]
+           "error_over_time", "records_error_over_time", "records_error_plot", "density_figure"]
 
 # one colour per filter in every figure (colour-blind-friendly Tableau/Okabe-Ito mix); the order is
 # the legend order
@@ -524,3 +528,84 @@ def records_error_plot(records: Sequence[dict], path: str | Path, *, return_figu
     ax.set_ylabel("aa-SW2")
     ax.legend(fontsize=6, ncol=2)
     return _save(fig, path, return_figure)
+
+
+def density_figure(res, series: "ObservationSeries", path, *, model: "StateSpaceModel | None" = None,
+                   names: Sequence[str] | None = None, max_rows: int = 8, max_obs_rows: int = 4, bins: int = 60,
+                   title: str | None = None, return_figure: bool = False):
+    """Each state coordinate's ensemble density over time (a heat map; mean +/- 1 and 2 sd bands
+    where no ensembles were kept), with the observations overlaid: on the state panel of the
+    coordinate a component measures directly (:func:`~genfilter.models.loading.observed_coordinates`), else on their own
+    panel rows below. Steps without data are marked grey (a strip at the foot of a density
+    panel, a band elsewhere). Writes a PNG; returns its path (and the figure with
+    ``return_figure=True``)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n = res.mean.shape[1]
+    names = list(names) if names is not None else [f"x{k + 1}" for k in range(n)]
+    oc = observed_coordinates(model) if model is not None else None
+    oc = oc or [None] * len(series.names)
+    coords = list(range(min(n, max_rows)))
+    own = [j for j, c in enumerate(oc) if c is None or c not in coords][:max_obs_rows]
+    T = series.n_steps
+    t_all = ensemble_times(series)
+    numeric = t_all.dtype.kind in "iuf"
+    x = t_all.astype(np.float64) if numeric else np.arange(T + 1, dtype=np.float64)
+    xlabel = (series.time_name or "step") if numeric else "step (0: initial; times in the ensemble file)"
+    mid = 0.5 * (x[1:] + x[:-1])
+    x_edges = np.concatenate([[x[0] - (mid[0] - x[0]) if T else x[0] - 0.5], mid,
+                              [x[-1] + (x[-1] - mid[-1]) if T else x[-1] + 0.5]])
+    missing = np.flatnonzero(~res.assimilated) + 1
+    rows = len(coords) + len(own)
+    fig = Figure(figsize=(8, 1.9 * rows + 0.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, squeeze=False, sharex=True)[:, 0]
+    parts = res.particles
+    for r, ax in enumerate(axes):   # steps without data: a strip at the foot of a density, else a band
+        on_density = parts is not None and r < len(coords)
+        for i in missing:
+            ax.axvspan(x_edges[i], x_edges[i + 1], ymax=0.06 if on_density else 1, color="0.8",
+                       alpha=0.9 if on_density else 0.5, lw=0, zorder=3 if on_density else 0, gid="missing")
+    for r, k in enumerate(coords):
+        ax = axes[r]
+        if parts is not None:
+            vals = parts[:, :, k]
+            lo, hi = np.quantile(vals, [0.002, 0.998])
+            pad = 0.05 * (hi - lo) or 0.5
+            edges = np.linspace(lo - pad, hi + pad, bins + 1)
+            dens = np.stack([np.histogram(v, bins=edges, density=True)[0] for v in vals], axis=1)
+            vmax = float(np.quantile(dens[dens > 0], 0.99)) if (dens > 0).any() else 1.0
+            ax.pcolormesh(x_edges, edges, dens, cmap="magma", vmin=0, vmax=vmax, shading="flat", gid="density")
+            ax.plot(x, res.mean[:, k], color="w", lw=0.8, alpha=0.8, gid="mean")
+        else:
+            m, s = res.mean[:, k], res.std[:, k]
+            ax.fill_between(x, m - 2 * s, m + 2 * s, color="#1f77b4", alpha=0.2, lw=0, gid="band2")
+            ax.fill_between(x, m - s, m + s, color="#1f77b4", alpha=0.35, lw=0, gid="band1")
+            ax.plot(x, m, color="#1f77b4", lw=1.0, gid="mean")
+        for j, c in enumerate(oc):
+            if c == k:
+                ax.plot(x[1:], series.values[:, j], "o", ms=3.5, mfc="#39ff14", mec="k", mew=0.5,
+                        label=f"observed {series.names[j]}", gid="observations")
+        if r == 0 and len(missing):
+            from matplotlib.patches import Patch
+
+            ax.add_artist(ax.legend(handles=[Patch(color="0.75", alpha=0.6, label="no observation")],
+                                    loc="upper left", fontsize=7, framealpha=0.7))
+        if any(c == k for c in oc):
+            ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
+        ax.set_ylabel(names[k])
+    for r, j in enumerate(own, start=len(coords)):
+        ax = axes[r]
+        ax.plot(x[1:], series.values[:, j], "o-", ms=3, lw=0.6, color="#d62728", gid="observations")
+        ax.set_ylabel(f"{series.names[j]}\n(observed)")
+    axes[-1].set_xlabel(xlabel)
+    axes[-1].set_xlim(x_edges[0], x_edges[-1])
+    shown = "" if n <= max_rows else f", first {max_rows} of {n} coordinates"
+    kind = "ensemble density" if parts is not None else "ensemble mean \u00b1 1, 2 sd (no ensembles kept)"
+    fig.suptitle(title or f"{res.model}: {res.filter} {kind} over time (N = {res.last.shape[0]}, {T} steps, "
+                          f"{len(missing)} without data{shown})", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return (path, fig) if return_figure else path

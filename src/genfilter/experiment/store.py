@@ -14,9 +14,11 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping, Sequence
 
-__all__ = ["config_hash", "ResultStore", "RECORD_SCHEMA"]
+from ..io import ObservationSeries, ensemble_times, json_ready
+
+__all__ = ["config_hash", "ResultStore", "RECORD_SCHEMA", "write_record", "json_ready"]
 
 RECORD_SCHEMA = 2
 REQUIRED = ("status", "hash", "filter")
@@ -117,26 +119,6 @@ class ResultStore:
                 yield rec
 
 
-def json_ready(v: Any) -> Any:
-    """A strict-JSON copy of ``v``: numpy values as Python ones, NaN and inf as None, tuples as lists, other
-    objects as their str (shared by the observation records and the tuning studies' attributes)."""
-    import numpy as np
-
-    if isinstance(v, dict):
-        return {str(k): json_ready(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [json_ready(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return json_ready(v.tolist())
-    if isinstance(v, np.generic):
-        return json_ready(v.item())
-    if isinstance(v, float) and not math.isfinite(v):
-        return None            # strict JSON has no NaN
-    if isinstance(v, (str, int, float, bool)) or v is None:
-        return v
-    return str(v)
-
-
 def _jsonable(o: Any) -> Any:
     try:
         import numpy as np
@@ -147,3 +129,20 @@ def _jsonable(o: Any) -> Any:
     except ImportError:  # pragma: no cover
         pass
     return str(o)
+
+
+def write_record(res, series: ObservationSeries, path, *, config: Mapping[str, Any],
+                 names: Sequence[str] | None = None, extra: Mapping[str, Any] | None = None) -> Path:
+    """The JSON record of an assimilation: config, times, per-step seconds, the assimilated mask,
+    means and stds (T+1 rows, the initial ensemble first) and the filter's per-step info
+    (NaN written as null)."""
+    n = res.mean.shape[1]
+    rec = {"status": "ok", "config": dict(config), "n_steps": series.n_steps,
+           "n_missing": int(series.missing.sum()),
+           "time": ensemble_times(series), "components": list(names or [f"x{k + 1}" for k in range(n)]),
+           "observed": list(series.names),
+           "seconds": res.seconds, "assimilated": res.assimilated,
+           "mean": res.mean, "std": res.std, "info": res.info, **dict(extra or {})}
+    path = Path(path)
+    path.write_text(json.dumps(json_ready(rec), indent=1))
+    return path

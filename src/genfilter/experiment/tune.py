@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import GenfilterError
 from ..params import Dim
-from .store import json_ready
+from ..io import json_ready
 
 __all__ = ["TuneSetup", "search_space", "study_name", "open_study", "optimize", "incumbent", "write_preset",
            "report", "DEFAULT_STORAGE", "SAMPLERS"]

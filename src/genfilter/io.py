@@ -1,12 +1,4 @@
-"""Your own data in and out: observation files, user models, ensemble files, record and figure.
-
-What ``genfilter assimilate`` is made of, usable from Python too::
-
-    from genfilter.experiment.observations import load_model, read_observations, write_ensembles
-    model = load_model("examples/own_data/model.py:Pendulum", {"dt": 0.1})
-    series = read_observations("examples/own_data/observations.csv", model.dim_y)
-    res = gf.assimilate(model, gf.filters.make("enkf"), series.values, n_particles=500)
-    write_ensembles(res, series, "out/ensembles.nc", config={...})
+"""Your own data in and out: observation series read from files, ensembles written to them.
 
 Observation files are a table of time x observed components: CSV (a header names the
 components; a ``time`` or ``t`` column becomes the time coordinate), ``.npy`` ((T, m) or (T,))
@@ -18,18 +10,20 @@ and column).
 
 Ensemble files (NetCDF through xarray; ``.npz`` where xarray is absent) hold one ``time``
 dimension of length T+1: index 0 is the initial ensemble, before the first observation, at a time
-one interval before it (0 when the file has no time column). Matplotlib is imported only inside
-:func:`density_figure`.
+one interval before it (0 when the file has no time column)::
+
+    from genfilter.io import read_observations, write_ensembles
+    from genfilter.models.loading import load_model
+    model = load_model("examples/own_data/model.py:Pendulum", {"dt": 0.1})
+    series = read_observations("examples/own_data/observations.csv", model.dim_y)
+    res = gf.assimilate(model, gf.filters.make("enkf"), series.values, n_particles=500)
+    write_ensembles(res, series, "out/ensembles.nc", config={...})
 """
 from __future__ import annotations
 
 import csv
-import importlib
-import importlib.util
 import json
 import math
-import os
-import sys
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,212 +31,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .._validate import first_partial_row
-from ..models import check_params
-from ..models.base import StateSpaceModel
-from .store import json_ready
+from ._validate import first_partial_row
 
-__all__ = ["ObservationSeries", "parse_param_value", "parse_params", "load_model", "read_observations",
-           "read_initial_ensemble", "observed_coordinates", "state_names", "to_dataset", "write_ensembles",
-           "write_record", "density_figure", "ensemble_times"]
+__all__ = ["ObservationSeries", "read_observations", "read_initial_ensemble", "ensemble_times", "to_dataset",
+           "write_ensembles", "json_ready"]
 
 _MISSING = {"", "nan", "na", "n/a", "null", "none", "-"}
 _TIME_NAMES = ("time", "t")
-
-
-# -- model parameters and models ---------------------------------------------------------------------
-def parse_param_value(text: str) -> Any:
-    """``--model-param`` values: int, float, bool, JSON list/dict/null where they look like one,
-    else the string itself (``"1"`` -> 1, ``"0.5"`` -> 0.5, ``"true"`` -> True, ``"[1, 2]"`` -> [1, 2])."""
-    s = text.strip()
-    low = s.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    if low in ("none", "null"):
-        return None
-    try:
-        return int(s)
-    except ValueError:
-        pass
-    try:
-        value = float(s)
-        return value
-    except ValueError:
-        pass
-    if s[:1] in "[{\"":
-        try:
-            return json.loads(s)
-        except json.JSONDecodeError:
-            pass
-    return text
-
-
-def parse_params(items: Sequence[str] | None, what: str = "--model-param") -> dict[str, Any]:
-    """``["dt=0.1", "names=[1,2]"]`` -> ``{"dt": 0.1, "names": [1, 2]}``; bad or repeated keys raise."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ValueError(f"{what} expects key=value, got {item!r}")
-        if not key.isidentifier():
-            raise ValueError(f"{what} {item!r}: {key!r} is not a parameter name")
-        if key in out:
-            raise ValueError(f"{what}: {key!r} is given twice")
-        out[key] = parse_param_value(text)
-    return out
-
-
-def _import_file(path: Path):
-    """Import a Python file as a module (its folder on sys.path while it runs, for its own imports)."""
-    if not path.is_file():
-        raise ValueError(f"model file {str(path)!r} does not exist" if not path.exists()
-                         else f"model file {str(path)!r} is not a file")
-    # one module per file and version: a file edited since (a notebook) is imported afresh
-    name = f"genfilter_user_model_{abs(hash((str(path.resolve()), path.stat().st_mtime_ns))):x}"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ValueError(f"cannot import {str(path)!r} as Python (give a .py file)")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod    # dataclasses, pickling and worker processes look the module up
-    folder = str(path.resolve().parent)
-    sys.path.insert(0, folder)
-    try:
-        spec.loader.exec_module(mod)
-    except Exception as exc:   # noqa: BLE001 - the user's file: one line, its reason
-        del sys.modules[name]
-        raise ValueError(f"importing model file {str(path)!r} failed: {type(exc).__name__}: {exc}") from exc
-    finally:
-        if folder in sys.path:
-            sys.path.remove(folder)
-    return mod
-
-
-def _import_module(name: str):
-    """Import ``package.module``; where it is not found, also look in the current folder (as
-    ``python -m`` would). Every failure is one ``ValueError``."""
-    def attempt():
-        try:
-            return importlib.import_module(name), None
-        except ModuleNotFoundError as exc:
-            if exc.name is not None and (name == exc.name or name.startswith(exc.name + ".")):
-                return None, exc             # the module itself is not there
-            raise ValueError(f"importing module {name!r} failed: {exc}") from exc
-        except Exception as exc:   # noqa: BLE001 - the user's module: one line, its reason
-            raise ValueError(f"importing module {name!r} failed: {type(exc).__name__}: {exc}") from exc
-
-    mod, missing = attempt()
-    cwd = os.getcwd()
-    if mod is None and cwd not in sys.path and "" not in sys.path:
-        sys.path.insert(0, cwd)
-        try:
-            mod, _ = attempt()
-        finally:
-            sys.path.remove(cwd)
-    if mod is None:
-        raise ValueError(f"cannot import module {name!r} ({missing}); give package.module:Class with the package "
-                         "importable, or path/to/file.py:Class")
-    return mod
-
-
-def load_model(spec: str, params: Mapping[str, Any] | None = None) -> StateSpaceModel:
-    """A model instance from a built-in name (``"quadratic"``), ``"package.module:Class"`` or
-    ``"path/to/file.py:Class"``, built with ``params`` as keyword arguments.
-
-    ``Class`` may also be a function returning a :class:`StateSpaceModel`. Raises ``ValueError``
-    (one line) for a missing file or module, a missing name, something that is not a
-    StateSpaceModel, or constructor arguments it does not take.
-    """
-    from .. import models
-
-    params = dict(params or {})
-    spec = str(spec).strip()
-    if ":" not in spec:
-        if spec.endswith(".py"):
-            raise ValueError(f"--model {spec!r}: name the class too, as {spec}:ClassName")
-        try:
-            return models.make(spec, **params)
-        except ValueError as exc:
-            if str(exc).startswith("unknown model"):
-                raise ValueError(f"{exc}; or give package.module:Class or path/to/file.py:Class") from None
-            raise
-    where, _, attr = spec.rpartition(":")
-    if not where or not attr.isidentifier():
-        raise ValueError(f"--model {spec!r}: expected package.module:Class or path/to/file.py:Class")
-    is_path = where.endswith(".py") or "/" in where or os.sep in where
-    mod = _import_file(Path(where)) if is_path else _import_module(where)
-    if not hasattr(mod, attr):
-        found = sorted(k for k, v in vars(mod).items() if isinstance(v, type) and issubclass(v, StateSpaceModel)
-                       and v is not StateSpaceModel and getattr(v, "__module__", None) == mod.__name__)
-        hint = f"; StateSpaceModel classes there: {', '.join(found)}" if found else ""
-        raise ValueError(f"{where!r} has no {attr!r}{hint}")
-    obj = getattr(mod, attr)
-    if isinstance(obj, type) and not issubclass(obj, StateSpaceModel):
-        raise ValueError(f"{spec!r} is the class {obj.__name__}, not a genfilter StateSpaceModel subclass "
-                         "(subclass genfilter.models.StateSpaceModel)")
-    if not callable(obj):
-        raise ValueError(f"{spec!r} is a {type(obj).__name__}, not a StateSpaceModel class")
-    check_params(obj, params, spec)
-    try:
-        model = obj(**params)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"model {spec!r}: {type(exc).__name__}: {exc}") from None
-    if not isinstance(model, StateSpaceModel):
-        raise ValueError(f"{spec!r} returned a {type(model).__name__}, not a genfilter StateSpaceModel")
-    for key in ("dim_x", "dim_y"):
-        v = getattr(model, key, None)
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"model {spec!r}: {key} must be an integer >= 1, got {v!r}")
-    return model
-
-
-def state_names(model: StateSpaceModel) -> list[str]:
-    """``model.state_names`` where it names each coordinate, else x1..xn."""
-    names = getattr(model, "state_names", None)
-    if names is not None and len(names) == model.dim_x and len(set(map(str, names))) == model.dim_x:
-        return [str(s) for s in names]
-    return [f"x{k + 1}" for k in range(model.dim_x)]
-
-
-def observed_coordinates(model: StateSpaceModel) -> list[int | None] | None:
-    """For each observed component, the state coordinate it measures directly (``y_j = x_k +
-    noise``), or None; None overall where nothing is known.
-
-    A model says so with ``observed_coordinates`` (one int or None per component); for the
-    built-in models it is read off their observation map (Lorenz-63: x3; linear-Gaussian: the rows
-    of ``H`` that select one coordinate with coefficient 1; quadratic: none, it sees squares).
-    """
-    from ..models.linear_gaussian import LinearGaussian
-    from ..models.lorenz63 import Lorenz63
-
-    declared = getattr(model, "observed_coordinates", None)
-    if declared is not None:
-        try:
-            declared = list(declared)
-        except TypeError:
-            declared = [declared]
-        ok = len(declared) == model.dim_y and all(
-            c is None or (isinstance(c, (int, np.integer)) and not isinstance(c, bool) and 0 <= c < model.dim_x)
-            for c in declared)
-        if not ok:
-            raise ValueError(f"model {model.name!r}: observed_coordinates must give, for each of its {model.dim_y} "
-                             f"observed component(s), a state index in 0..{model.dim_x - 1} or None; "
-                             f"got {declared!r}")
-        return [None if c is None else int(c) for c in declared]
-    def own(cls) -> bool:   # the built-in observation map, not a subclass's own
-        return isinstance(model, cls) and type(model).h is cls.h and type(model).observe is cls.observe
-
-    if own(Lorenz63):
-        return [2]
-    if own(LinearGaussian):
-        out: list[int | None] = []
-        for row in model.H:
-            nz = np.flatnonzero(row)
-            out.append(int(nz[0]) if len(nz) == 1 and row[nz[0]] == 1.0 else None)
-        return out if any(c is not None for c in out) else None
-    return None
 
 
 # -- reading observations ------------------------------------------------------------------------------
@@ -579,7 +374,7 @@ def to_dataset(res, series: ObservationSeries, *, config: Mapping[str, Any] | No
     attributes (nested values as JSON strings)."""
     import xarray as xr
 
-    from .._version import __version__
+    from ._version import __version__
 
     n = res.mean.shape[1]
     names = list(names) if names is not None else [f"x{k + 1}" for k in range(n)]
@@ -657,100 +452,21 @@ def write_ensembles(res, series: ObservationSeries, path, *, config: Mapping[str
     return path
 
 
-def write_record(res, series: ObservationSeries, path, *, config: Mapping[str, Any],
-                 names: Sequence[str] | None = None, extra: Mapping[str, Any] | None = None) -> Path:
-    """The JSON record of an assimilation: config, times, per-step seconds, the assimilated mask,
-    means and stds (T+1 rows, the initial ensemble first) and the filter's per-step info
-    (NaN written as null)."""
-    n = res.mean.shape[1]
-    rec = {"status": "ok", "config": dict(config), "n_steps": series.n_steps,
-           "n_missing": int(series.missing.sum()),
-           "time": ensemble_times(series), "components": list(names or [f"x{k + 1}" for k in range(n)]),
-           "observed": list(series.names),
-           "seconds": res.seconds, "assimilated": res.assimilated,
-           "mean": res.mean, "std": res.std, "info": res.info, **dict(extra or {})}
-    path = Path(path)
-    path.write_text(json.dumps(json_ready(rec), indent=1))
-    return path
+def json_ready(v: Any) -> Any:
+    """A strict-JSON copy of ``v``: numpy values as Python ones, NaN and inf as None, tuples as lists, other
+    objects as their str (shared by the ensemble files, the assimilation records and the tuning studies)."""
+    import numpy as np
 
-
-# -- the figure ------------------------------------------------------------------------------------------
-def density_figure(res, series: ObservationSeries, path, *, model: StateSpaceModel | None = None,
-                   names: Sequence[str] | None = None, max_rows: int = 8, max_obs_rows: int = 4, bins: int = 60,
-                   title: str | None = None, return_figure: bool = False):
-    """Each state coordinate's ensemble density over time (a heat map; mean +/- 1 and 2 sd bands
-    where no ensembles were kept), with the observations overlaid: on the state panel of the
-    coordinate a component measures directly (:func:`observed_coordinates`), else on their own
-    panel rows below. Steps without data are marked grey (a strip at the foot of a density
-    panel, a band elsewhere). Writes a PNG; returns its path (and the figure with
-    ``return_figure=True``)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    n = res.mean.shape[1]
-    names = list(names) if names is not None else [f"x{k + 1}" for k in range(n)]
-    oc = observed_coordinates(model) if model is not None else None
-    oc = oc or [None] * len(series.names)
-    coords = list(range(min(n, max_rows)))
-    own = [j for j, c in enumerate(oc) if c is None or c not in coords][:max_obs_rows]
-    T = series.n_steps
-    t_all = ensemble_times(series)
-    numeric = t_all.dtype.kind in "iuf"
-    x = t_all.astype(np.float64) if numeric else np.arange(T + 1, dtype=np.float64)
-    xlabel = (series.time_name or "step") if numeric else "step (0: initial; times in the ensemble file)"
-    mid = 0.5 * (x[1:] + x[:-1])
-    x_edges = np.concatenate([[x[0] - (mid[0] - x[0]) if T else x[0] - 0.5], mid,
-                              [x[-1] + (x[-1] - mid[-1]) if T else x[-1] + 0.5]])
-    missing = np.flatnonzero(~res.assimilated) + 1
-    rows = len(coords) + len(own)
-    fig = Figure(figsize=(8, 1.9 * rows + 0.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, squeeze=False, sharex=True)[:, 0]
-    parts = res.particles
-    for r, ax in enumerate(axes):   # steps without data: a strip at the foot of a density, else a band
-        on_density = parts is not None and r < len(coords)
-        for i in missing:
-            ax.axvspan(x_edges[i], x_edges[i + 1], ymax=0.06 if on_density else 1, color="0.8",
-                       alpha=0.9 if on_density else 0.5, lw=0, zorder=3 if on_density else 0, gid="missing")
-    for r, k in enumerate(coords):
-        ax = axes[r]
-        if parts is not None:
-            vals = parts[:, :, k]
-            lo, hi = np.quantile(vals, [0.002, 0.998])
-            pad = 0.05 * (hi - lo) or 0.5
-            edges = np.linspace(lo - pad, hi + pad, bins + 1)
-            dens = np.stack([np.histogram(v, bins=edges, density=True)[0] for v in vals], axis=1)
-            vmax = float(np.quantile(dens[dens > 0], 0.99)) if (dens > 0).any() else 1.0
-            ax.pcolormesh(x_edges, edges, dens, cmap="magma", vmin=0, vmax=vmax, shading="flat", gid="density")
-            ax.plot(x, res.mean[:, k], color="w", lw=0.8, alpha=0.8, gid="mean")
-        else:
-            m, s = res.mean[:, k], res.std[:, k]
-            ax.fill_between(x, m - 2 * s, m + 2 * s, color="#1f77b4", alpha=0.2, lw=0, gid="band2")
-            ax.fill_between(x, m - s, m + s, color="#1f77b4", alpha=0.35, lw=0, gid="band1")
-            ax.plot(x, m, color="#1f77b4", lw=1.0, gid="mean")
-        for j, c in enumerate(oc):
-            if c == k:
-                ax.plot(x[1:], series.values[:, j], "o", ms=3.5, mfc="#39ff14", mec="k", mew=0.5,
-                        label=f"observed {series.names[j]}", gid="observations")
-        if r == 0 and len(missing):
-            from matplotlib.patches import Patch
-
-            ax.add_artist(ax.legend(handles=[Patch(color="0.75", alpha=0.6, label="no observation")],
-                                    loc="upper left", fontsize=7, framealpha=0.7))
-        if any(c == k for c in oc):
-            ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
-        ax.set_ylabel(names[k])
-    for r, j in enumerate(own, start=len(coords)):
-        ax = axes[r]
-        ax.plot(x[1:], series.values[:, j], "o-", ms=3, lw=0.6, color="#d62728", gid="observations")
-        ax.set_ylabel(f"{series.names[j]}\n(observed)")
-    axes[-1].set_xlabel(xlabel)
-    axes[-1].set_xlim(x_edges[0], x_edges[-1])
-    shown = "" if n <= max_rows else f", first {max_rows} of {n} coordinates"
-    kind = "ensemble density" if parts is not None else "ensemble mean \u00b1 1, 2 sd (no ensembles kept)"
-    fig.suptitle(title or f"{res.model}: {res.filter} {kind} over time (N = {res.last.shape[0]}, {T} steps, "
-                          f"{len(missing)} without data{shown})", fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return (path, fig) if return_figure else path
+    if isinstance(v, dict):
+        return {str(k): json_ready(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_ready(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return json_ready(v.tolist())
+    if isinstance(v, np.generic):
+        return json_ready(v.item())
+    if isinstance(v, float) and not math.isfinite(v):
+        return None            # strict JSON has no NaN
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    return str(v)
