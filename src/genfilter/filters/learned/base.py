@@ -35,16 +35,16 @@ from typing import Any, ClassVar, Iterator
 import numpy as np
 import torch
 
-from .._torch import synchronize
-from .._validate import check_int
-from ..errors import ExtrapolationWarning
-from ..gaussianity import GaussianityTest, gaussianity
-from ..nn.mlp import ACTIVATIONS
-from ..nn.pairs import independent_pairs
-from ..nn.train import EarlyStopping, OptimConfig
-from ..params import Dim, Params, choice, int_range, log_range, param
-from .base import Filter, FilterParams
-from .enkf import ensemble_gain
+from ..._torch import synchronize
+from ..._validate import check_int
+from ...errors import ExtrapolationWarning
+from ...gaussianity import GaussianityTest, gaussianity
+from ...nn.mlp import ACTIVATIONS
+from ...nn.pairs import independent_pairs
+from ...nn.train import EarlyStopping, OptimConfig
+from ...params import Dim, Params, choice, int_range, log_range, param
+from ..base import Filter, FilterParams
+from ..enkf import ensemble_gain
 
 __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams",
            "Standardizer", "BUDGET_LEVELS", "MEMBER_SEED_STRIDE",
