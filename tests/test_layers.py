@@ -18,10 +18,10 @@ RANK = {
     "plots": 4, "cycle": 4,
     "experiment": 5,
     "tuning": 6,
-    "cli": 7, "_console": 7, "_cli_tune": 7,
+    "cli": 7,
 }
 APART = {frozenset({"models", "filters"})}
-FRONT_END_ONLY = {"matplotlib": {"plots", "experiment", "cli", "_console"}, "rich": {"cli", "_console"}}
+FRONT_END_ONLY = {"matplotlib": {"plots", "experiment", "cli"}, "rich": {"cli"}}
 
 
 def _unit(module: str) -> str:

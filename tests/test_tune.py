@@ -154,7 +154,7 @@ def test_two_stages_resume_and_write_a_preset_that_reproduces_the_trial(storage,
     # study name and counts (a fresh study after the filter changed)
     from argparse import Namespace
 
-    from genfilter._cli_tune import _preset_current
+    from genfilter.cli.tune import _preset_current
 
     args = Namespace(name="tiny-L1", out=str(tmp_path), storage=storage)
     assert _preset_current(s2, args)
@@ -260,7 +260,7 @@ def test_gate_replaces_a_preset_judged_worse_by_the_defaults_and_keeps_what_it_r
     Catches a gate that fires on the wrong verdict, drops the evidence, or is undone by a resume."""
     from argparse import Namespace
 
-    from genfilter._cli_tune import _preset_current
+    from genfilter.cli.tune import _preset_current
     from genfilter.presets import read_preset
 
     s1 = setup_of(tmp_path)

@@ -41,9 +41,9 @@ def _space_overrides(items) -> dict[str, str]:
 
 
 def _setup(args, stage: int | None = None):
-    from . import filters as gff
-    from .experiment.tune import TuneSetup, stage1_incumbent
-    from .params import parse_settings
+    from .. import filters as gff
+    from ..experiment.tune import TuneSetup, stage1_incumbent
+    from ..params import parse_settings
 
     gff.get_class(args.filter)
     stage = stage or (1 if args.action == "stage1" else 2)
@@ -62,8 +62,8 @@ def _setup(args, stage: int | None = None):
 
 
 def cmd_tune(args) -> int:
-    from ._console import plain_table as table, warn
-    from .experiment import tune as T
+    from .console import plain_table as table, warn
+    from ..experiment import tune as T
 
     if args.show_space:
         for stage in (1, 2):
@@ -108,7 +108,7 @@ def cmd_tune(args) -> int:
 def _preset_current(setup, args) -> bool:
     """True if the preset already holds this study's incumbent (same study, trial, trial count and
     settings: a fresh study of the same name, after a filter changed, has the same counts)."""
-    from .experiment import tune as T
+    from ..experiment import tune as T
 
     path = T.preset_file(setup, args.name, Path(args.out) if args.out else None)
     if not path.exists():
@@ -130,8 +130,8 @@ def _preset_current(setup, args) -> bool:
 
 
 def _report(setup, args) -> None:
-    from ._console import plain_table as table, warn
-    from .experiment import tune as T
+    from .console import plain_table as table, warn
+    from ..experiment import tune as T
 
     rows, paths = T.report(setup, args.storage, out_dir=Path(args.out or "tuning/plots"))
     table(rows, f"tune report: {T.study_name(setup)}")
@@ -141,9 +141,9 @@ def _report(setup, args) -> None:
 
 def _check(args) -> int:
     """Default against preset at one level on fresh seeds (spin-ups shared across levels)."""
-    from ._console import plain_table as table, warn
-    from ._torch import set_threads
-    from .experiment.tune import compare_preset, gate_preset
+    from .console import plain_table as table, warn
+    from .._torch import set_threads
+    from ..experiment.tune import compare_preset, gate_preset
 
     set_threads(args.threads or 1)
     if not args.preset:
@@ -159,7 +159,7 @@ def _check(args) -> int:
             "change (paired)": _change(r), "verdict": r.get("verdict", "")} for r in rows],
           f"tune check: {args.filter}, defaults (d) vs preset (p), N = {args.N}, seeds {args.seeds}")
     if args.json:
-        from .presets import file_lock
+        from ..presets import file_lock
 
         path = Path(args.json)
         md = path.with_suffix(".md")
@@ -208,8 +208,8 @@ def check_markdown(rows: list[dict]) -> str:
 
 
 def cmd_presets(args) -> int:
-    from ._console import plain_table as table
-    from .presets import list_presets
+    from .console import plain_table as table
+    from ..presets import list_presets
 
     rows = []
     for name, filters in list_presets().items():
@@ -230,7 +230,7 @@ def cmd_presets(args) -> int:
 
 
 def add_parsers(sub, at_least) -> None:
-    from .experiment.tune import DEFAULT_STORAGE, SAMPLERS
+    from ..experiment.tune import DEFAULT_STORAGE, SAMPLERS
 
     p = sub.add_parser("tune", help="two-stage Bayesian-optimisation tuning (Optuna) and presets")
     p.add_argument("action", nargs="?", choices=("stage1", "stage2", "report", "preset", "check"))

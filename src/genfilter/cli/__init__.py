@@ -58,8 +58,8 @@ def _model_params(args) -> dict[str, Any]:
 
 def _parse_sets(items: Sequence[str], filters: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``--set key=value`` (all filters that have ``key``) or ``--set fmf.key=value``."""
-    from . import filters as gff
-    from .params import parse_value
+    from .. import filters as gff
+    from ..params import parse_value
 
     out: dict[str, dict[str, Any]] = {f: {} for f in filters}
     for item in items or []:
@@ -89,7 +89,7 @@ def _preset_of(preset: str | None, names: Sequence[str]) -> dict[str, str | None
     """Which of ``names`` take ``--preset`` (those with an entry in it); an error if none does."""
     if preset is None:
         return {n: None for n in names}
-    from .presets import read_preset
+    from ..presets import read_preset
 
     entries = read_preset(preset).get("filters", {})
     if not any(n in entries for n in names):
@@ -99,7 +99,7 @@ def _preset_of(preset: str | None, names: Sequence[str]) -> dict[str, str | None
 
 
 def _filters(arg: str) -> list[str]:
-    from . import filters as gff
+    from .. import filters as gff
 
     if arg.strip() == "all":
         return gff.available()
@@ -142,7 +142,7 @@ def _remove_unused_out() -> None:
 
 
 def _specs(args, names: list[str], tag: str) -> list:
-    from .experiment.spec import RunSpec
+    from ..experiment.spec import RunSpec
 
     sets = _parse_sets(args.set, names)
     presets = _preset_of(args.preset, names)
@@ -163,10 +163,10 @@ def _with_preset(specs: list, preset: str | None) -> list:
 
 
 def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
-    from ._console import DriverProgress, progress_bar, warn
-    from ._torch import set_threads
-    from .experiment.driver import prepare, run_specs
-    from .experiment.store import ResultStore
+    from .console import DriverProgress, progress_bar, warn
+    from .._torch import set_threads
+    from ..experiment.driver import prepare, run_specs
+    from ..experiment.store import ResultStore
 
     set_threads(args.threads)
     prepare(specs)  # every spec resolved (bad --set, --device, sizes) before the reference is computed
@@ -196,8 +196,8 @@ def _rows(records: list[dict]) -> list[dict]:
 
 def _finish(out: Path, records: list[dict], name: str, title: str) -> int:
     """Table, summary JSON and figures of a run/compare; exit status 1 if any run failed."""
-    from . import plots
-    from ._console import table, warn
+    from .. import plots
+    from .console import table, warn
 
     rows = _rows(records)
     table(rows, title)
@@ -240,8 +240,8 @@ def cmd_compare(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from ._console import table, warn
-    from .experiment.bench import DIM_MODELS, bench_report, bench_specs
+    from .console import table, warn
+    from ..experiment.bench import DIM_MODELS, bench_report, bench_specs
 
     names = _filters(args.filters)
     sizes = _int_list(args.sizes, "--sizes", 2)
@@ -289,8 +289,8 @@ def _int_list(text: str, flag: str, lo: int) -> list[int]:
 def _bench_against_dim(report: dict, path: Path) -> None:
     """``bench --dims``: error/floor and online s/step against n (one table per N), the cost slopes,
     and the figure of aa-SW2 against n beside the JSON."""
-    from . import plots
-    from ._console import plain_table, warn
+    from .. import plots
+    from .console import plain_table, warn
 
     rows = [r for r in report["summary"] if r.get("status") == "ok"]
     for n in report["config"]["sizes"]:
@@ -315,10 +315,10 @@ def _bench_against_dim(report: dict, path: Path) -> None:
 
 
 def cmd_sweep(args) -> int:
-    from ._console import warn
-    from .experiment.aggregate import aggregate, markdown_table, write_csv
-    from .experiment.reproduce import _x_value, sweep_plot
-    from .experiment.sweep import load_sweep
+    from .console import warn
+    from ..experiment.aggregate import aggregate, markdown_table, write_csv
+    from ..experiment.reproduce import _x_value, sweep_plot
+    from ..experiment.sweep import load_sweep
 
     filters = _filters(args.filters) if args.filters else None
     sw = load_sweep(args.name, args.profile, seeds=args.seeds, filters=filters)
@@ -340,10 +340,10 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from ._console import DriverProgress, progress_bar, warn
-    from ._torch import set_threads
-    from .experiment.driver import prepare
-    from .experiment.reproduce import calibration, estimate, plan, reproduce
+    from .console import DriverProgress, progress_bar, warn
+    from .._torch import set_threads
+    from ..experiment.driver import prepare
+    from ..experiment.reproduce import calibration, estimate, plan, reproduce
 
     filters = _filters(args.filters) if args.filters else None
     if args.dry_run:
@@ -371,9 +371,9 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from . import plots
-    from ._console import warn
-    from .experiment.store import ResultStore
+    from .. import plots
+    from .console import warn
+    from ..experiment.store import ResultStore
 
     folder = Path(args.dir)
     if not folder.is_dir():
@@ -394,17 +394,17 @@ def cmd_assimilate(args) -> int:
     import re
     import time
 
-    from . import filters as gff
-    from ._console import progress_bar, warn
-    from ._torch import set_threads
-    from .errors import GenfilterError
-    from . import plots
-    from .cycle import assimilate
-    from .experiment.spec import environment
-    from .experiment.store import write_record
-    from .io import read_initial_ensemble, read_observations, write_ensembles
-    from .models.loading import load_model, observed_coordinates, state_names
-    from .params import parse_params
+    from .. import filters as gff
+    from .console import progress_bar, warn
+    from .._torch import set_threads
+    from ..errors import GenfilterError
+    from .. import plots
+    from ..cycle import assimilate
+    from ..experiment.spec import environment
+    from ..experiment.store import write_record
+    from ..io import read_initial_ensemble, read_observations, write_ensembles
+    from ..models.loading import load_model, observed_coordinates, state_names
+    from ..params import parse_params
 
     names = _filters(args.filter)
     if len(names) != 1:
@@ -553,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default results/reproduce-PROFILE)")
     _executor(p)
     p.set_defaults(func=cmd_reproduce)
-    from ._cli_tune import add_parsers
+    from .tune import add_parsers
 
     add_parsers(sub, _at_least)
     p = sub.add_parser("plot", help="figures from stored records in DIR")
