@@ -9,10 +9,12 @@ __all__ = ["progress_bar", "table", "DriverProgress", "warn"]
 
 
 def warn(message: str) -> None:
+    """Print ``genfilter: message`` on stderr."""
     print(f"genfilter: {message}", file=sys.stderr)
 
 
 def progress_bar():
+    """A rich progress display with a description, a bar, done/total, elapsed time and an ETA."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(TextColumn("{task.description:<30}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

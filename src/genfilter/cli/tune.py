@@ -6,44 +6,18 @@ compares a preset with the defaults on fresh seeds; ``tune --show-space NAME`` p
 """
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-__all__ = ["add_parsers"]
+from .common import KEY_VALUE_RULES, _at_least, _chosen_seeds, _seeds_args
 
-
-def _seeds(text: str) -> tuple[int, ...]:
-    """``1000,1001`` or ``2000-2003``."""
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            if "-" in part.strip()[1:]:
-                a, b = part.split("-")
-                out += range(int(a), int(b) + 1)
-            elif part.strip():
-                out.append(int(part))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seeds must be integers such as 1000,1001 or 2000-2003, got {text!r}") from None
-    if not out or min(out) < 0:
-        raise argparse.ArgumentTypeError(f"seeds must be non-negative integers, got {text!r}")
-    return tuple(out)
-
-
-def _space_overrides(items) -> dict[str, str]:
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--space expects name=kind:lo:hi (or name=off), got {item!r}")
-        key, text = item.split("=", 1)
-        out[key.strip()] = text.strip()
-    return out
+__all__ = ["cmd_tune", "cmd_presets", "check_markdown"]
 
 
 def _setup(args, stage: int | None = None):
     from .. import filters as gff
     from ..experiment.tune import TuneSetup, stage1_incumbent
-    from ..params import parse_settings
+    from ..params import parse_pairs, parse_settings
 
     gff.get_class(args.filter)
     stage = stage or (1 if args.action == "stage1" else 2)
@@ -52,8 +26,8 @@ def _setup(args, stage: int | None = None):
     kw = dict(filter=args.filter, stage=stage, budget=budget if stage == 2 else None,
               model=args.model, model_params={"dim": args.dim} if args.model in ("quadratic", "linear-gaussian")
               else {}, n_particles=args.N, n_steps=args.steps, stage1_steps=args.stage1_steps, seeds=args.seeds,
-              space=_space_overrides(getattr(args, "space", None)), reference_size=args.reference_size,
-              device=args.device)
+              space={k: v.strip() for k, v in parse_pairs(getattr(args, "space", None), "--space").items()},
+              reference_size=args.reference_size, device=args.device)
     setup = TuneSetup(**kw, base=base)
     if stage == 2:
         setup = TuneSetup(**kw, base={**stage1_incumbent(setup, args.storage), **base})
@@ -62,9 +36,11 @@ def _setup(args, stage: int | None = None):
 
 
 def cmd_tune(args) -> int:
+    """``genfilter tune``: run, report, write or check a tuning study (or print a search space)."""
     from .console import plain_table as table, warn
     from ..experiment import tune as T
 
+    args.seeds = _chosen_seeds(args, (1000, 1001))
     if args.show_space:
         for stage in (1, 2):
             space = T.search_space(args.show_space, stage)
@@ -208,6 +184,7 @@ def check_markdown(rows: list[dict]) -> str:
 
 
 def cmd_presets(args) -> int:
+    """``genfilter presets``: the shipped presets with their expected scores."""
     from .console import plain_table as table
     from ..presets import list_presets
 
@@ -229,35 +206,38 @@ def cmd_presets(args) -> int:
     return 0
 
 
-def add_parsers(sub, at_least) -> None:
+def add_tune(sub) -> None:
     from ..experiment.tune import DEFAULT_STORAGE, SAMPLERS
 
     p = sub.add_parser("tune", help="two-stage Bayesian-optimisation tuning (Optuna) and presets")
     p.add_argument("action", nargs="?", choices=("stage1", "stage2", "report", "preset", "check"))
     p.add_argument("--show-space", metavar="FILTER", default=None, help="print FILTER's search spaces and exit")
     p.add_argument("--filter", default=None)
-    p.add_argument("--budget", type=at_least(1, "budget"), default=None, help="stage 2: the level (1, 4, 16)")
+    p.add_argument("--budget", type=_at_least(1, "budget"), default=None, help="stage 2: the level (1, 4, 16)")
     p.add_argument("--model", default="quadratic")
-    p.add_argument("--dim", type=at_least(1, "dim"), default=10)
-    p.add_argument("-N", type=at_least(2, "N"), default=10_000)
-    p.add_argument("--steps", type=at_least(1, "steps"), default=20, help="the full cycle (stage 2, level 0)")
-    p.add_argument("--stage1-steps", type=at_least(1, "stage1-steps"), default=1,
+    p.add_argument("--dim", type=_at_least(1, "dim"), default=10)
+    p.add_argument("-N", type=_at_least(2, "N"), default=10_000)
+    p.add_argument("--steps", type=_at_least(1, "steps"), default=20, help="the full cycle (stage 2, level 0)")
+    p.add_argument("--stage1-steps", type=_at_least(1, "stage1-steps"), default=1,
                    help="analysis steps scored in stage 1")
-    p.add_argument("--seeds", type=_seeds, default=(1000, 1001), help="tuning seeds, e.g. 1000,1001 or 2000-2003")
-    p.add_argument("--trials", type=at_least(1, "trials"), default=12, help="finished trials the study should hold")
+    _seeds_args(p, "1000,1001 (tuning seeds: keep them apart from the seeds you evaluate on, which bench and the "
+                   "sweeps count from 0)")
+    p.add_argument("--trials", type=_at_least(1, "trials"), default=12, help="finished trials the study should hold")
     p.add_argument("--sampler", default="gp", choices=SAMPLERS, help="gp (GPSampler, default), tpe or random")
     p.add_argument("--storage", default=DEFAULT_STORAGE, help="Optuna RDB URL (sqlite:///F.db, postgresql://...)")
     p.add_argument("--space", action="append", metavar="NAME=KIND:LO:HI",
-                   help="override a dimension (log:1e-4:1e-2, int:1:4, choice:a,b) or NAME=off; repeatable")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="fix a setting under the search")
-    p.add_argument("--workers", type=at_least(1, "workers"), default=1, help="tuning processes on this machine")
-    p.add_argument("--threads", type=at_least(1, "threads"), default=None, help="PyTorch threads per process")
-    p.add_argument("--reference-size", type=at_least(2, "reference-size"), default=None)
+                   help="override a dimension (log:1e-4:1e-2, int:1:4, choice:a,b) or NAME=off; a NAME at most once; "
+                        "repeatable")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help=f"fix a setting under the search; {KEY_VALUE_RULES}")
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="tuning processes on this machine")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads per process")
+    p.add_argument("--reference-size", type=_at_least(2, "reference-size"), default=None)
     p.add_argument("--device", default="cpu")
     p.add_argument("--report", action="store_true", help="after tuning, print the best trials and write plots")
     p.add_argument("--name", default=None, help="preset: its name (default MODEL-NN-LLEVEL)")
     p.add_argument("--force", action="store_true", help="preset: rewrite the entry even if it is up to date")
-    p.add_argument("--confirm-top", type=at_least(1, "confirm-top"), default=3,
+    p.add_argument("--confirm-top", type=_at_least(1, "confirm-top"), default=3,
                    help="preset, level 0: how many of the best stage-1 trials (and the defaults) to score over the "
                         "full cycle with the spin-up frozen")
     p.add_argument("--preset", default=None, help="check: preset name(s), comma-separated")
@@ -267,5 +247,8 @@ def add_parsers(sub, at_least) -> None:
     p.add_argument("--out", default=None, help="report: plot folder; preset: folder of the preset file; check: "
                                                "store the runs here (a rerun skips them)")
     p.set_defaults(func=cmd_tune)
+
+
+def add_presets(sub) -> None:
     p = sub.add_parser("presets", help="the shipped presets with their expected scores")
     p.set_defaults(func=cmd_presets)

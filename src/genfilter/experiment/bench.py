@@ -42,14 +42,21 @@ PAPER_CODE = {
 DIM_MODELS = ("quadratic", "linear-gaussian")   # the models whose state dimension is a parameter
 
 
-def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, n_steps: int = 20, seeds: int = 1,
+def seed_list(seeds: int | Sequence[int]) -> tuple[int, ...]:
+    """The seeds that ``seeds`` names: a count K is the seeds 0..K-1, a sequence is the seeds themselves."""
+    return tuple(range(seeds)) if isinstance(seeds, int) else tuple(int(s) for s in seeds)
+
+
+def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, n_steps: int = 20,
+                seeds: int | Sequence[int] = 1,
                 device: str = "cpu", budget: int | None = None, analysis_only: bool = False,
                 filter_params: dict[str, dict] | None = None, model: str = "quadratic",
                 model_params: dict | None = None, dims: Sequence[int] | None = None) -> list[RunSpec]:
     """The runs of a benchmark: every filter (EnKF always, as the timing baseline) x n x N x seed, on
     the quadratic model of dimension ``dim`` (or of each of ``dims``) unless ``model``/``model_params``
     say otherwise (``linear-gaussian`` has the exact Kalman posterior as its reference; with ``dims``
-    and no ``obs_dim`` given its observation dimension is n/2 at each n)."""
+    and no ``obs_dim`` given its observation dimension is n/2 at each n). ``seeds``: a count K (seeds
+    0..K-1) or the seeds themselves."""
     if dims is not None and model not in DIM_MODELS:
         raise ValueError(f"bench: several dimensions need a model with a dimension parameter {DIM_MODELS}, "
                          f"not {model!r}")
@@ -63,7 +70,7 @@ def bench_specs(filters: Sequence[str], sizes: Sequence[int], *, dim: int = 10, 
             mparams["obs_dim"] = max(1, int(d) // 2)   # m = n/2 at every n (the model's default m is 2)
         for n in sizes:
             for name in filters:
-                for s in range(seeds):
+                for s in seed_list(seeds):
                     kw = dict(model=model, filter=name, n_particles=int(n), n_steps=n_steps, seed=s,
                               model_params=dict(mparams), filter_params=dict((filter_params or {}).get(name, {})),
                               budget=budget, device=device, tag="bench")
@@ -159,7 +166,8 @@ def cost_slopes(rows: Sequence[dict]) -> list[dict[str, Any]]:
 
 
 def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, dim: int = 10, n_steps: int = 20,
-              seeds: int = 1, device: str = "cpu", threads: int | None = None, budget: int | None = None,
+              seeds: int | Sequence[int] = 1, device: str = "cpu", threads: int | None = None,
+              budget: int | None = None,
               analysis_only: bool = False, store: ResultStore | None = None, workers: int = 1,
               filter_params: dict[str, dict] | None = None, progress: Callable | None = None,
               dims: Sequence[int] | None = None) -> dict[str, Any]:
@@ -172,7 +180,7 @@ def run_bench(filters: Sequence[str], sizes: Sequence[int] = (1000, 10000), *, d
 
 
 def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequence[str], *, dim: int, n_steps: int,
-                 seeds: int, device: str, budget: int | None, analysis_only: bool,
+                 seeds: int | Sequence[int], device: str, budget: int | None, analysis_only: bool,
                  model: str = "quadratic", model_params: dict | None = None,
                  dims: Sequence[int] | None = None) -> dict[str, Any]:
     """The JSON report of a benchmark's records: machine, configuration, summary rows, the cost
@@ -185,5 +193,6 @@ def bench_report(records: Sequence[dict], sizes: Sequence[int], filters: Sequenc
                         "cpus": os.cpu_count(), "threads": torch.get_num_threads(), "device": device},
             "config": {"model": model, "model_params": model_params or {}, "dim": dim,
                        "dims": list(dims) if dims is not None else None, "n_steps": n_steps,
-                       "sizes": list(sizes), "seeds": seeds, "budget": budget, "analysis_only": analysis_only},
+                       "sizes": list(sizes), "seeds": len(seed_list(seeds)),
+                       "seed_values": list(seed_list(seeds)), "budget": budget, "analysis_only": analysis_only},
             "paper_code": PAPER_CODE, "summary": summary, "scaling": cost_slopes(summary), "runs": plain}

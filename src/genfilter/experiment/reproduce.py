@@ -17,7 +17,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -51,7 +51,7 @@ DIM_EXPONENT = 0.5          # assumed growth of a learned filter's cost with n (
 REFERENCE_SECONDS = {"block-sir": 0.17, "sir": 0.8}   # per block-step of 10^5 / per step of 10^6 particles
 
 
-def plan(profile: str, *, seeds: int | None = None, filters: list[str] | None = None,
+def plan(profile: str, *, seeds: int | Sequence[int] | None = None, filters: list[str] | None = None,
          device: str = "cpu") -> tuple[list[Sweep], list]:
     """The sweeps of ``profile`` and all their specs (density runs marked to keep their ensembles)."""
     sweeps = [load_sweep(name, profile, seeds=seeds, filters=filters and [f for f in filters]) for name in PAPER_SWEEPS]
@@ -143,7 +143,7 @@ def _x_value(sw: Sweep, rec: dict):
 
 def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, workers: int = 2,
               threads: int | None = None, executor: str = "local", scheduler: str | None = None,
-              seeds: int | None = None, filters: list[str] | None = None, device: str = "cpu",
+              seeds: int | Sequence[int] | None = None, filters: list[str] | None = None, device: str = "cpu",
               progress: Callable | None = None, report_only: bool = False) -> Path:
     """Run (or resume) every sweep of ``profile``, then write figures, tables and RESULTS.md to ``out``.
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from .spec import RunSpec
 
@@ -58,6 +58,7 @@ class Sweep:
     n_particles: int | None
     n_steps: int | None
     seeds: int
+    seed_values: tuple[int, ...] = ()   # the seeds themselves where given (else seed_offset .. + seeds - 1)
     model_params: dict = field(default_factory=dict)
     filter_params: dict = field(default_factory=dict)
     reference_size: int | None = None
@@ -77,7 +78,7 @@ class Sweep:
                 has_budget = gff.get_class(name).has_budget
                 if self.axis == "budget" and not has_budget:
                     continue
-                for s in range(seed_offset, seed_offset + self.seeds):
+                for s in self.seed_values or range(seed_offset, seed_offset + self.seeds):
                     mp = dict(self.model_params)
                     n = self.n_particles
                     budget = None
@@ -124,10 +125,11 @@ def available_sweeps() -> list[str]:
     return sorted(p.stem for p in SWEEP_DIR.glob("*.toml") if p.stem != "profiles")
 
 
-def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | None = None,
+def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | Sequence[int] | None = None,
                filters: list[str] | None = None) -> Sweep:
     """A shipped sweep by name (``dim``, ``particles``, ``budget``, ``l63-particles``) or a TOML
-    file of the same form, at ``profile``; ``seeds``/``filters`` override the file's."""
+    file of the same form, at ``profile``; ``seeds`` (a count, or the seeds themselves) and ``filters``
+    override the file's."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
         path = SWEEP_DIR / f"{name_or_path}.toml"
@@ -154,9 +156,12 @@ def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | None =
 
     for n in names:
         gff.get_class(n)
+    values = () if seeds is None or isinstance(seeds, int) else tuple(int(v) for v in seeds)
+    count = len(values) if values else int(seeds or prof.get("seeds", 1))
     sweep = Sweep(name=data["name"], profile=profile, model=data["model"], axis=data["axis"],
                   values=list(prof["values"]), filters=names, n_particles=prof.get("n_particles"),
-                  n_steps=prof.get("n_steps"), seeds=int(seeds or prof.get("seeds", 1)),
+                  n_steps=prof.get("n_steps"), seeds=count,
+                  seed_values=values,
                   model_params=dict(data.get("model_params", {})), filter_params=fparams,
                   reference_size=prof.get("reference_size"), title=data.get("title", data["name"]),
                   x_label=data.get("x_label", data["axis"]), x_measure=data.get("x_measure"),

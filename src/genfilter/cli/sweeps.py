@@ -1,0 +1,127 @@
+"""``genfilter sweep``, ``reproduce`` and ``plot``: the paper's sweeps, all of its section IV, and figures
+from stored records."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .common import (UsageError, _at_least, _chosen_seeds, _executor, _filters, _preset_arg, _prepare_out,
+                     _run_driver, _seeds_args, _with_preset)
+
+__all__ = ["cmd_sweep", "cmd_reproduce", "cmd_plot"]
+
+
+def cmd_sweep(args) -> int:
+    """``genfilter sweep``: a shipped sweep or a TOML file at a profile; table (Markdown, CSV) and figure."""
+    from .console import warn
+    from ..experiment.aggregate import aggregate, markdown_table, write_csv
+    from ..experiment.reproduce import _x_value, sweep_plot
+    from ..experiment.sweep import load_sweep
+
+    filters = _filters(args.filters) if args.filters else None
+    sw = load_sweep(args.name, args.profile, seeds=_chosen_seeds(args, None), filters=filters)
+    out = _prepare_out(Path(args.out or f"results/sweeps/{sw.name}-{sw.profile}"))
+    specs = _with_preset(sw.specs(device=args.device), args.preset)
+    records = _run_driver(specs, out, args, keep=False)
+    rows = aggregate(records, lambda r: _x_value(sw, r), x_name=sw.axis)
+    write_csv(rows, out / "table.csv")
+    md = markdown_table(rows, sw.axis)
+    (out / "table.md").write_text(md)
+    print(md)
+    fig = sweep_plot(sw, rows, out / f"{sw.name}.png")
+    if fig is not None:
+        warn(f"wrote {out / 'table.md'}, {out / 'table.csv'}, {fig}")
+    failed = [r for r in records if r["status"] != "ok"]
+    if failed:
+        warn(f"{len(failed)} run(s) failed; first: {failed[0]['filter']}: {failed[0].get('reason', '')}")
+    return 1 if failed else 0
+
+
+def cmd_reproduce(args) -> int:
+    """``genfilter reproduce``: every sweep of a profile (or, with ``--dry-run``, their cost estimates)."""
+    from .console import DriverProgress, progress_bar, warn
+    from .._torch import set_threads
+    from ..experiment.driver import prepare
+    from ..experiment.reproduce import calibration, estimate, plan, reproduce
+
+    filters = _filters(args.filters) if args.filters else None
+    seeds = _chosen_seeds(args, None)
+    if args.dry_run:
+        cal = calibration(args.calibrate) if args.calibrate else None
+        basis = (f"per-run costs calibrated on {cal['runs']} runs stored in {args.calibrate}" if cal
+                 else "per-run costs measured on this project's 2-core machine, calibrated on its quick profile")
+        for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
+            est = estimate(profile, workers=args.workers, seeds=seeds, filters=filters, calibrated=cal)
+            print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
+                  f"{est['hours_on_2_cores']:.1f} h on 2 cores, {est['core_hours'] / args.workers:.1f} h on "
+                  f"{args.workers} worker(s) (one thread each; {basis})")
+            for name, v in est["sweeps"].items():
+                print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
+        return 0
+    out = _prepare_out(Path(args.out or f"results/reproduce-{args.profile}"))
+    set_threads(args.threads)
+    _, specs = plan(args.profile, seeds=seeds, filters=filters, device=args.device)
+    prepare(specs)
+    with progress_bar() as prog:
+        path = reproduce(args.profile, out, workers=args.workers, threads=args.threads, executor=args.executor,
+                         scheduler=args.scheduler, seeds=seeds, filters=filters, device=args.device,
+                         progress=DriverProgress(prog), report_only=args.report_only)
+    warn(f"wrote {path} (figures in {out / 'figures'}, tables in {out / 'tables'})")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    """``genfilter plot``: the error figure from the run records stored in a folder."""
+    from .. import plots
+    from .console import warn
+    from ..experiment.store import ResultStore
+
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise UsageError(f"{str(folder)!r} is not a folder")
+    store = ResultStore(folder)
+    recs = list(store.records())
+    for path, why in store.problems:
+        warn(f"skipped {path}: {why}")
+    if not recs:
+        raise UsageError(f"no successful run records under {folder / 'runs'}")
+    out = plots.records_error_plot(recs, folder / "errors-from-records.png")
+    warn(f"figure written to {out}")
+    return 0
+
+
+def add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="one of the paper's sweeps (dim, particles, budget, l63-particles) or a TOML file")
+    p.add_argument("name")
+    p.add_argument("--profile", default="quick", help="quick (a laptop) or paper (the paper's sizes)")
+    _seeds_args(p, "the profile's count")
+    p.add_argument("--filters", default=None, help="comma-separated subset of the sweep's filters")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
+    p.add_argument("--out", default=None, help="output folder (default results/sweeps/NAME-PROFILE)")
+    _preset_arg(p)
+    _executor(p)
+    p.set_defaults(func=cmd_sweep)
+
+
+def add_reproduce(sub) -> None:
+    p = sub.add_parser("reproduce", help="every figure and table of the paper's §IV (resumable)")
+    p.add_argument("--profile", default=None, help="quick (default; a 2-core laptop) or paper")
+    p.add_argument("--dry-run", action="store_true", help="print run counts and cost estimates only")
+    p.add_argument("--calibrate", default=None, metavar="DIR",
+                   help="with --dry-run: correct the cost model with the run records stored in DIR")
+    p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
+    _seeds_args(p, "each sweep's count in the profile")
+    p.add_argument("--filters", default=None, help="comma-separated subset of filters")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=2, help="parallel runs (processes)")
+    p.add_argument("--out", default=None, help="output folder (default results/reproduce-PROFILE)")
+    _executor(p)
+    p.set_defaults(func=cmd_reproduce)
+
+
+def add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="figures from stored records in DIR")
+    p.add_argument("dir")
+    p.set_defaults(func=cmd_plot)
