@@ -1,4 +1,4 @@
-"""The package's imports run one way (DESIGN §1): model → filter → reference/metric → experiment →
+"""The package's imports run one way: model → filter → reference/metric → cycle → experiment →
 CLI/plots, with filters/ and models/ never importing each other and the library core free of
 matplotlib and rich. The check parses every module's imports (function-level ones included,
 ``if TYPE_CHECKING:`` blocks excluded) and fails on a forbidden edge."""
@@ -12,13 +12,13 @@ import genfilter
 # a module may import from its own rank or below; higher ranks sit on top
 RANK = {
     "_version": 0, "errors": 0, "_validate": 0, "_torch": 0, "params": 0, "resampling": 0,
-    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1, "structure": 1, "io": 1,
-    "models": 2, "filters": 2,
+    "nn": 1, "integrate": 1, "roots": 1, "presets": 1, "problems": 1, "gaussianity": 1, "structure": 1,
+    "io": 1,                      # observation series and ensembles in and out of files
+    "models": 2, "filters": 2,    # models/loading (a user's model from module:Class or file.py:Class) included
     "reference": 3, "metrics": 3,
-    "plots": 4, "cycle": 4,
+    "plots": 4, "cycle": 4,       # cycle: the forecast-analysis cycle and its scoring (run, assimilate)
     "experiment": 5,
-    "tuning": 6,
-    "cli": 7,
+    "cli": 7,                     # the package: common, runs, bench, sweeps, tune, console
 }
 APART = {frozenset({"models", "filters"})}
 FRONT_END_ONLY = {"matplotlib": {"plots", "experiment", "cli"}, "rich": {"cli"}}
@@ -101,3 +101,14 @@ def test_the_check_catches_a_forbidden_edge(tmp_path):
     assert any("models imports filters (kept apart)" in b for b in bad)
     assert any("metrics imports matplotlib" in b for b in bad)
     assert not any("experiment" in b for b in bad)   # TYPE_CHECKING imports do not count
+
+
+def _units(root: Path) -> set[str]:
+    """The package's units: its top-level modules and subpackages."""
+    return {p.stem for p in root.glob("*.py") if p.stem != "__init__"} | \
+        {p.name for p in root.iterdir() if (p / "__init__.py").exists()}
+
+
+def test_every_unit_has_a_rank():
+    """A new module or subpackage must take its place in the table, or its imports go unchecked."""
+    assert sorted(_units(Path(genfilter.__file__).parent) - set(RANK)) == []
