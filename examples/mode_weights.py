@@ -11,7 +11,7 @@ error, and the change at each forecast is the dynamics' (about the sampling nois
     python examples/mode_weights.py --filter otf --seed 0 --set members=4 --set online_iters=12
 
 prints, per step, each block's weight after the forecast and after the analysis, then the standard
-deviation of the changes and the mean distance from 1/2 (docs/measurements.md, *Issue 12 at n = 10*).
+deviation of the changes and the mean distance from 1/2 (docs/notes/quadratic-cycle.md).
 """
 from __future__ import annotations
 

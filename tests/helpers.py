@@ -54,7 +54,7 @@ def small_linear_model(dim: int = 2, obs_dim: int = 1):
 
 
 def decorrelated_cycle_ratio(name: str, *, dim: int, seed: int, n: int = 2000, steps: int = 10) -> float:
-    """Issue 12's linear-Gaussian cycle (m = dim / 2) with filter ``name`` at its defaults and ``seed``:
+    """The linear-Gaussian cycle (m = dim / 2, N = 2000, 10 steps) with filter ``name`` at its defaults and ``seed``:
     checks that every step transported decorrelated pairs and returns the mean aa-SW2 over the mean
     Kalman floor (the bench's error/floor)."""
     from genfilter.cycle import run

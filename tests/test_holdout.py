@@ -1,4 +1,4 @@
-"""Held-out early stopping of the spin-up (issue 14, item 2): the stopping rule of the shared
+"""Held-out early stopping of the spin-up: the stopping rule of the shared
 training loop, and FMF/SIF/KRF trained with part of their pairs kept aside."""
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Integrators of genfilter.integrate on exact fields (no learning).
 
-The Gaussian fields are those of notes §2.3 (flow matching) and §3.4 (stochastic interpolant) for a
+The Gaussian fields are the exact ones of flow matching and of the stochastic interpolant for a
 1-D source N(0, 1) and target N(3, 0.5²) with the independent coupling; the transport must land on
 the target. Convergence orders are fitted on closed-form flows and compared with each stepper's
 declared ``order``.
@@ -20,7 +20,7 @@ M0, S0, M1, S1 = 0.0, 1.0, 3.0, 0.5
 
 
 def gaussian_fields(eps: float):
-    """Exact velocity b(τ, x), denoiser η(τ, x) and γ(τ) of the interpolant (notes §3.4)."""
+    """Exact velocity b(τ, x), denoiser η(τ, x) and γ(τ) of the interpolant."""
 
     def gam(t):
         return eps * math.sqrt(max(t * (1 - t), 0.0))
@@ -94,7 +94,7 @@ def test_sde_drift_preserves_ode_marginals(lam, method, steps):
 
 def test_paper_printed_sde_drift_fails():
     """Regression guard: the paper's printed drift b + (λ²γ²/2)η does NOT keep the marginals
-    (notes §3.3 measured std 0.785 for a 0.5 target). If this passes with std ≈ 0.5 the test fields
+    (the printed drift gives std 0.785 for a 0.5 target). If this passes with std ≈ 0.5 the test fields
     or the integrator have lost the effect that the correction is about."""
     x1 = _sde(2.0, 1.0, "printed", steps=100, n=5000)
     assert float(x1.std()) > 0.7
@@ -167,7 +167,7 @@ def test_unknown_method_and_bad_steps_raise():
 
 
 def _to_narrow_target(s1: float):
-    """The exact flow-matching field from N(0, 1) to N(3, s1²) (notes §2.3)."""
+    """The exact flow-matching field from N(0, 1) to N(3, s1²)."""
     def b(t, x):
         var = (1 - t) ** 2 + t**2 * s1**2
         return 3.0 + (t * s1**2 - (1 - t)) / var * (x - 3.0 * t)

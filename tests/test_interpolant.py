@@ -52,7 +52,7 @@ def test_registry_and_member_defaults():
 
 
 class ExactGaussianFields(torch.nn.Module):
-    """The exact velocity b and denoiser η (notes §3.4) of the interpolant from the prior N(0, 1) to
+    """The exact velocity b and denoiser η of the interpolant from the prior N(0, 1) to
     the posterior N(y/(1+g²), g²/(1+g²)) of ``GaussianProblem``, called as the filter's net is."""
 
     def __init__(self, eps: float, g: float) -> None:
@@ -214,7 +214,7 @@ def test_per_coordinate_sde_uses_its_denoiser_row():
 
 @pytest.mark.benchmark
 def test_per_coordinate_fields_beat_the_enkf_where_pairs_are_few():
-    """Issue 14's N = 10^3 target at its size: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
+    """The few-pairs target at N = 10^3: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
     FMF at its defaults (the size rule's per-coordinate field at width 128) at most 0.8x the EnKF's mean
     aa-SW2 (measured 0.563 against 0.936; the shared field gave 1.017, above the EnKF). Catches a rule that
     stops choosing the per-coordinate field there, or a field that loses what it gained (about 6 minutes)."""

@@ -174,7 +174,7 @@ def test_budget_zero_freezes_and_warm_start_continues_and_reset_restarts():
 
 def test_affine_part_at_identity_network_is_the_enkf():
     """Catches a wrong affine whitening or composition: with the network at its identity
-    initialisation (no training) the KRF analysis is exactly the stochastic EnKF (notes §5.4)."""
+    initialisation (no training) the KRF analysis is exactly the stochastic EnKF (the affine KR map of a Gaussian joint is the Kalman update)."""
     model = small_linear_model(dim=3, obs_dim=2)
     rng = np.random.default_rng(5)
     x = model.sample_initial(500, rng)

@@ -1,4 +1,4 @@
-"""Models: exact parameters (DESIGN §4), vectorisation, generators, Lorenz-63 integration."""
+"""Models: exact parameters (the paper's), vectorisation, generators, Lorenz-63 integration."""
 import math
 
 import numpy as np

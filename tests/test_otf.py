@@ -267,7 +267,7 @@ def test_map_variants_recover_the_gaussian_brenier_map(variant):
 
 
 def test_linear_gaussian_cycle_stays_near_the_kalman_floor():
-    """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps (issue 12's cheapest discriminating size): the
+    """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps (the cheapest size that tells the settings apart): the
     mean aa-SW2 over the cycle within 4.5× the mean sampling floor of the exact Kalman posterior
     (measured 3.88 with the defaults, whose smoothing biases a Gaussian posterior; 2.99 without it at
     online rate 10⁻³, which collapses Lorenz-63 ensembles; 4.42 at a constant 10⁻⁴ and 7.9 with a
@@ -297,11 +297,11 @@ def test_decorrelated_map_at_the_identity_is_the_enkf_analysis():
     assert np.allclose(xa, xe, atol=1e-4 * np.abs(xe).max()), np.abs(xa - xe).max()
 
 
-def test_default_linear_gaussian_cycle_meets_issue_12s_target():
+def test_decorrelated_linear_gaussian_cycle_stays_near_the_kalman_floor():
     """The same cycle as above with the defaults: the first pairs look jointly Gaussian, so
     ``decorrelate="auto"`` transports u = x − K y, which on a linear-Gaussian model is independent of y
-    (the map has only the identity to learn); the error must be within 2.0× the Kalman floor (issue
-    12's target; measured 1.59 on this seed, 1.81 over seeds 0-2, against 3.65 without it). Catches the
+    (the map has only the identity to learn); the error must be within 2.0× the Kalman floor (the
+    linear-Gaussian bench's target; measured 1.59 on this seed, 1.81 over seeds 0-2, against 3.65 without it). Catches the
     Gaussianity test failing on a Gaussian ensemble, or the decision lost after the first step."""
     ratio = decorrelated_cycle_ratio("otf", dim=6, seed=0)
     assert ratio < 2.0, ratio
@@ -309,7 +309,7 @@ def test_default_linear_gaussian_cycle_meets_issue_12s_target():
 
 @pytest.mark.benchmark
 def test_tanh_where_pairs_are_few_takes_otf_below_the_enkf():
-    """Issue 14's N = 10^3 target at its size: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
+    """The few-pairs target at N = 10^3: quadratic n = 30 (45 inputs, r = 1/3), 20 steps, seed 0,
     OTF at its defaults (the size rule's tanh at width 128) at most 0.8x the EnKF's mean aa-SW2 (measured
     0.685 against 0.936; with SiLU at 64 0.842, 0.90x, which fails it; checked). Catches a rule that stops
     choosing tanh there, or an OTF that loses what it gained (about a minute)."""

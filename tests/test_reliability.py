@@ -1,5 +1,4 @@
-"""No silent wrong results, nothing lost, every bad input one clear line, early (the reliability
-issue). Each test names the failure it guards against."""
+"""No silent wrong results, nothing lost, every bad input one clear line, early. Each test names the failure it guards against."""
 from __future__ import annotations
 
 import json

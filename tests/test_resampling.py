@@ -92,7 +92,7 @@ def test_every_scheme_is_unbiased(scheme):
 
 
 def test_sir_resamples_systematically_by_default():
-    """SIR's default scheme is systematic (DESIGN §5): the parameter says so, and the offspring
+    """SIR's default scheme is systematic: the parameter says so, and the offspring
     counts of an analysis keep the systematic bound |c_i − N w_i| < 1 (multinomial resampling
     of 2000 particles breaks it). Catches a changed default or a scheme parameter ignored."""
     assert SIRParams().resampling == "systematic"

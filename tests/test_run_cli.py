@@ -232,7 +232,7 @@ def test_cli_bench_dims_with_one_dimension_still_reports_it(tmp_path):
 
 def test_bench_dims_on_the_linear_gaussian_model_observe_half_the_state():
     """bench --dims on linear-gaussian: m = n/2 at each n unless --obs-dim is given (catches the
-    model's default m = 2 kept at every n, which made n = 8 a different problem from the issue's)."""
+    model's default m = 2 kept at every n, which made n = 8 a different problem from the one measured)."""
     from genfilter.experiment.bench import bench_specs
 
     specs = bench_specs(["enkf"], [100], model="linear-gaussian", dims=[4, 8])

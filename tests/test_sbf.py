@@ -1,4 +1,4 @@
-"""Tests of the Schrödinger-bridge filter (notes §4, §9.5): the bridge trainer on Gaussian
+"""Tests of the Schrödinger-bridge filter: the bridge trainer on Gaussian
 boundaries, static posteriors, a linear-Gaussian run against Kalman, and the regimes. (The
 closed-form divergence its loss uses is tested in test_nn.py.)"""
 from __future__ import annotations
@@ -28,7 +28,7 @@ EXACT = {**FAST, "smoothing": 0.0}
 
 def test_gaussian_bridge_matches_closed_form_coupling_and_hits_both_marginals():
     """1-D bridge N(-0.5, 1) (tau = 0) <-> N(0.5, 1) (tau = 1), g = 1, six IPF stages: the learned coupling's
-    cross-covariance must be near rho = (sqrt(eps^2 + 4 s0^2 s1^2) - eps)/2 = 0.618 (notes §4.3),
+    cross-covariance must be near rho = (sqrt(eps^2 + 4 s0^2 s1^2) - eps)/2 = 0.618 (the static Schrödinger bridge of two Gaussians),
     and forward/backward simulation must land on the other end's mean and std. Catches a single
     biased IPF stage (Brownian coupling: rho = 1, end std sqrt 2), an independent coupling (rho = 0),
     a sign error in either drift (ends at the wrong mean) and wrong stored-drift pairing."""
@@ -268,11 +268,11 @@ def test_decorrelated_bridge_uses_the_smaller_reference_diffusion():
     assert DECORRELATED_G < 1.0 == gf.filters.make("sbf").params.g
 
 
-def test_default_linear_gaussian_cycle_meets_issue_12s_target():
+def test_default_linear_gaussian_cycle_stays_near_the_kalman_floor():
     """Linear-Gaussian n = 6, m = 3, N = 2000, 10 steps, seed 1, the defaults: the first pairs look
     jointly Gaussian, so SBF bridges u = x − K y (independent of y: both ends of the bridge share one
     law) at its smaller reference diffusion. The mean aa-SW2 must be within 2.5× the mean Kalman
-    floor (issue 12's target; measured 1.75 on this seed, against 2.61 at the written g = 1). Catches
+    floor (the linear-Gaussian bench's target; measured 1.75 on this seed, against 2.61 at the written g = 1). Catches
     the decorrelated bridge running at the written diffusion, or the decision lost after step 1."""
     ratio = decorrelated_cycle_ratio("sbf", dim=6, seed=1)
     assert ratio < 2.5, ratio

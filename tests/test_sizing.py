@@ -114,7 +114,7 @@ def test_otf_normalises_its_critic_where_inputs_are_many_and_pairs_are_not_few()
 
 def test_otf_takes_a_committee_where_it_normalises_its_critic():
     """Two members where the inputs are many and the pairs are not few; one at n = 10 (the bench, the
-    compare, issue 12's size), with few pairs and on Lorenz-63; a user's value and sizing="fixed" win.
+    compare and the linear-Gaussian bench sizes), with few pairs and on Lorenz-63; a user's value and sizing="fixed" win.
     Catches the committee's doubled training switched on at the sizes measured without it."""
     def at(n, N, **kw):
         return gf.filters.make("otf", **kw).configure(n, n // 2, N).members

@@ -1,4 +1,4 @@
-"""Array checks shared by models, filters, metrics and the run loop (one home, DESIGN §1)."""
+"""Array checks shared by models, filters, metrics and the run loop (one home, in the bottom layer)."""
 from __future__ import annotations
 
 import numbers

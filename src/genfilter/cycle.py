@@ -1,7 +1,7 @@
 """Filtering a series of observations (:func:`assimilate`) and a scored benchmark run (:func:`run`).
 
 ``run`` = simulate a truth and its observations, :func:`assimilate` them, score every analysis
-against the reference (DESIGN §2). Random streams are split from one ``seed``: truth and
+against the reference. Random streams are split from one ``seed``: truth and
 observations, the ensemble's forecast noise, the reference and the floor draws each get their own
 generator, so changing the filter never changes the truth it is scored on, and ``assimilate`` on
 the observations that ``run`` simulated gives the same ensembles. The filter keeps its own seed.

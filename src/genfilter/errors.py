@@ -1,4 +1,4 @@
-"""The exceptions genfilter raises beyond ``ValueError`` for bad input (DESIGN §1: the bottom layer).
+"""The exceptions genfilter raises beyond ``ValueError`` for bad input (the package's bottom layer).
 
 Every one names the filter (or model function) and the analysis step in its message, so a failed
 run's record says what went wrong where. All derive from :class:`GenfilterError`, so a caller

@@ -9,11 +9,8 @@ invariant (Henze & Zirkler 1990), and its null law is close to lognormal with kn
 answer comes as a z value. At most ``MAX_ROWS`` rows enter (a fixed random subset): the statistic
 costs rows² × d.
 
-An earlier form (Mardia's kurtosis and the largest whitened skewness) let 15 % of Lorenz-63's first
-forecasts at N = 100 pass as Gaussian at the same level; a decorrelated start then lost a mode
-(seed 3: mean aa-SW2 6.25 against 2.29). Measured z on first forecasts: Lorenz-63 N = 100: ≥ 7.2
-(1st percentile of 200 seeds), N = 250: ≥ 14; linear-Gaussian n = 4–8, N = 2000: −2.0 to 1.3
-(5 seeds each); Gaussian samples of 4–12 dimensions and 100–2000 rows: at most 3.8 in 800 draws.
+Why this test and not moment tests, with the z values it gives on the project's models:
+``docs/notes/code-notes.md`` (*Decorrelation and the Gaussianity test*).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reference posteriors (DESIGN §6): exact Kalman, block-wise SIR, large-ensemble SIR.
+"""Reference posteriors: exact Kalman, block-wise SIR, large-ensemble SIR.
 
 A :class:`Reference` holds, for every analysis step, the marginal quantile functions of the
 reference posterior (``quantiles``, (T, Q, n), each column the quantile function at midpoints

@@ -19,10 +19,9 @@ given as one callable evaluated on index subsets, so a pass costs only the eleme
    Newton step) the residual at least halved; otherwise bisection. Every evaluation shrinks the
    bracket. An element closes when ``|f| <= tol_i`` or its bracket is below a few ulps.
 
-Failures are reported, not hidden: an element that is not bracketed within ``max_expansions``
-doublings (or whose ``f`` is not finite) raises :class:`genfilter.errors.InversionError`
-(``strict=True``, the default) or is returned with ``bracketed = False``; the result holds each
-element's final residual, so a caller checks convergence against its own tolerance.
+Failures are reported, not hidden: an element not bracketed within ``max_expansions`` doublings (or
+whose ``f`` is not finite) raises :class:`genfilter.errors.InversionError` (``strict=True``) or is
+returned with ``bracketed = False``; the result holds each element's final residual.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``genfilter bench``: speed and accuracy of every filter on the quadratic benchmark (DESIGN §9), or
+"""``genfilter bench``: speed and accuracy of every filter on the quadratic benchmark, or
 on any other model (the linear-Gaussian one scores against the exact Kalman posterior).
 
 For each filter and ensemble size: spin-up seconds (first analysis step), online seconds per
@@ -31,7 +31,7 @@ from .store import ResultStore
 
 __all__ = ["bench_specs", "run_bench", "bench_report", "summarise", "cost_slopes", "PAPER_CODE"]
 
-# The paper's own code on 2 CPU cores, N = 10^3, budget level 4 (DESIGN §9; notes/reference_impl.md §5)
+# The paper's own code on 2 CPU cores, N = 10^3, budget level 4, as measured for this project
 PAPER_CODE = {
     "online_seconds": {"fmf": 6.6, "sif-sde": 15.8, "sif-ode": 23.7, "otf": 12.6, "krf": 73.0, "sbf": 700.0,
                        "enkf": 0.0003, "sir": 0.0004},

@@ -1,5 +1,5 @@
 """The one driver behind ``compare``, ``bench`` (and sweeps): a list of :class:`RunSpec` in, one
-record per run out, each written to the store the moment its run ends (DESIGN §7).
+record per run out, each written to the store the moment its run ends.
 
 1. every spec is built and resolved first, so a bad value fails before any expensive work;
 2. runs already stored (``status == "ok"`` under the same hash) are skipped;

@@ -1,4 +1,4 @@
-"""Where runs execute: this process, a local process pool, or a Dask cluster (DESIGN §7).
+"""Where runs execute: this process, a local process pool, or a Dask cluster.
 
 Each pool runs :func:`~genfilter.experiment.spec.execute` on a spec and hands the record back to
 the driver, which writes it: workers need no shared disk. Pools set one PyTorch thread per worker

@@ -1,4 +1,4 @@
-"""The paper's two-stage tuning (§IV-A, DESIGN §8) on Optuna, and the presets it writes.
+"""The paper's two-stage tuning (§IV-A) on Optuna, and the presets it writes.
 
 Stage 1 searches the spin-up (architecture and training, the filter's ``search_space["stage1"]``)
 and scores a trial by the mean aa-SW2 of the first ``stage1_steps`` analysis steps, averaged over

@@ -5,54 +5,25 @@ denoiser ``η``) on the stochastic interpolant of paper ``eq:sifinterp``,
 
     X_τ = (1-τ) X̄ + τ X + γ(τ) Z,    γ(τ) = ε √(τ(1-τ)),
 
-with ``X̄`` an independent forecast draw (never paired with its own ``y``, notes §0), ``Z ~ N(0, I)``
-and ``τ ~ U[δ, 1-δ]`` (``γ̇`` is infinite at the end points). Targets: ``b ← X − X̄ + γ̇(τ) Z``
-(``eq:fmfloss``) and ``η ← Z`` (``eq:sifloss``). Inference pushes each forecast particle from
-``τ = 0`` to ``τ = 1`` at ``y = y_obs``, through the ODE ``dx = b dτ`` (``eq:fmfode``) or the SDE
+with ``X̄`` an independent forecast draw (never paired with its own ``y``), ``Z ~ N(0, I)`` and
+``τ ~ U[δ, 1-δ]`` (``γ̇`` is infinite at the end points). Targets: ``b ← X − X̄ + γ̇(τ) Z`` (``eq:fmfloss``)
+and ``η ← Z`` (``eq:sifloss``). Inference pushes each forecast particle from ``τ = 0`` to ``τ = 1`` at
+``y = y_obs``, through the ODE ``dx = b dτ`` (``eq:fmfode``) or the SDE
 
     dx = [b − (λ² γ(τ) / 2) η] dτ + λ γ(τ) dW.
 
 **Correction of the paper.** The paper prints the drift as ``b + (λ²γ²/2) η`` (``eq:sifsde``). With
-``η = E[Z | X_τ]`` the score is ``−η/γ``, and the drift that keeps the ODE's marginals for noise
-``λγ dW`` is ``b + (λ²γ²/2)·score = b − (λ²γ/2) η`` (notes §3.3, DESIGN.md §5). On exact Gaussian
-fields the printed one widens a posterior: ``tests/test_interpolant.py``
-(``test_sde_transport_with_exact_fields_hits_posterior``) runs this filter's transport at its
-defaults and fails for it; ``tests/test_integrate.py`` checks the integrators on the same fields.
+``η = E[Z | X_τ]`` the score is ``−η/γ``, and the drift that keeps the ODE's marginals for noise ``λγ dW``
+is ``b − (λ²γ/2) η``; ``test_sde_transport_with_exact_fields_hits_posterior`` fails for the printed one.
 
-**Regularisation.** A perfectly fitted field reproduces the posterior of the *empirical* forecast
-mixture and so inherits particle-filter degeneracy; accuracy comes from a smooth field. The shipped
-defaults (measured on the quadratic benchmark, n = 10, N = 10³) use a small network (width 64, two
-residual blocks), a short spin-up (2000 iterations at 10⁻³), a short online refinement (16
-iterations per budget level at 10⁻⁴), Heun (5 equal steps for SIF-SDE; step-size control for the ODE
-members, below), and kernel ``smoothing`` of the training
-targets, ``X ← √(1−h²) X + h ξ`` with ``h = 0.1`` (FMF 0.2) in standardised units. This keeps each coordinate's
-ensemble mean (0) and variance (1), not the covariance (correlations shrink by ``1−h²``), and a
-conditional mean and variance ``(m, v)`` become ``(√(1−h²) m, (1−h²) v + h²)``; with ``kernel="regression"``
-only the residual of x's linear regression on y is smoothed, so a linear conditional mean is kept and ``h²``
-is scaled by the residual's variance. SIF uses ε = 0.5
-(0.2 and 1.0 measured worse).
+A perfectly fitted field reproduces the posterior of the *empirical* forecast mixture, so the defaults
+regularise: a small network, short spin-up and online refinement, kernel ``smoothing`` of the targets,
+step-size-controlled Heun for the ODE members (``ode_tol``) and, where the pairs are few for many inputs,
+per-coordinate fields (:func:`per_coordinate_rule`). Why each, with measurements:
+``docs/notes/code-notes.md`` (*Interpolant filters*).
 
-**Step-size control (ODE members).** FMF and SIF-ODE integrate with Heun whose steps are chosen from
-the Heun-Euler error estimate (``ode_tol = 0.01``, RMS over the ensemble in standardised units; at least
-``steps`` steps; :func:`genfilter.integrate.odeint_adaptive`). Five equal steps were too coarse where
-the posterior's modes are narrow against the forecast: on Lorenz-63 at N = 10³ the transport's error
-dropped a mode now and then, a deterministic flow never regains it, and the ensemble collapsed (seed 2:
-spread 1 from step 30 on, error 5-10). At SIF-ODE's 0.01 the control picks 10-19 steps there, 12-13 on
-the quadratic model (n = 10) and 8 on a static 1-D Gaussian: the cost follows the problem. FMF, whose
-field has no interpolant noise to smooth it, needs more: ``ode_tol = 0.003`` (20-34 steps) and target
-smoothing 0.2 (Lorenz-63, N = 10³, seeds 0-4, mean aa-SW2: 2.96 against 3.93 at 0.01 and 0.1, 4.14 at
-five steps; quadratic n = 10: 0.406 against 0.424; README, Lorenz-63).
-
-**Per-coordinate fields.** Where the pairs are few for many inputs (pairs per input r < 1 and n + m > 15),
-the size rule gives the fields a network that answers for one state coordinate per row, told which by a
-one-hot (``field="per-coordinate"``, :class:`genfilter.nn.CoordinatewiseNet`, as KRF's trunk is), at
-width × (n + m) / 15 within [1, 2]×: quadratic n = 30, N = 10^3 (r = 1/3), where the shared layer's first
-analysis was no better than the EnKF's, FMF over 20 steps went from 1.017 to 0.563 on seed 0 (README,
-*Settings that follow the problem's size*). It costs n rows per particle.
-
-* ``fmf``: ε = 0, λ = 0 (linear interpolant, no denoiser head);
-* ``sif-ode``: ε > 0, λ = 0 (the denoiser head is an auxiliary target for the shared trunk);
-* ``sif-sde``: ε > 0, λ ≥ 0 (default 1).
+Members: ``fmf`` (ε = 0, λ = 0: linear interpolant, no denoiser head), ``sif-ode`` (ε > 0, λ = 0: the
+denoiser is an auxiliary target for the shared trunk), ``sif-sde`` (ε > 0, λ ≥ 0, default 1).
 """
 from __future__ import annotations
 
@@ -200,12 +171,9 @@ def per_coordinate_rule(base: InterpolantParams, dim_x: int, dim_y: int, n_parti
     defaults were measured at, at :func:`~genfilter.filters.learned.input_width` (one network now holds n
     functions, one per row); elsewhere nothing (Lorenz-63 included).
 
-    One shared hidden layer of width 64 must carry n different functions at once; with few pairs per
-    input it cannot be widened without overfitting (quadratic n = 30, N = 10^3: width 256 was worse), and
-    the interpolants' first analysis was no better than the EnKF's. A network that answers for one
-    coordinate per row has the whole layer for each, and widening it then pays: quadratic n = 30,
-    N = 10^3, seed 0, FMF over 20 steps 1.017 shared, 0.774 per coordinate at width 64, 0.563 at 128,
-    0.551 at 256 (EnKF 0.936).
+    One shared hidden layer must carry n different functions at once, and with few pairs per input it
+    cannot be widened without overfitting; a network that answers for one coordinate per row has the
+    whole layer for each, and widening it then pays.
     """
     if dim_x < 2 or not few_pairs_for_many_inputs(dim_x, dim_y, n_particles):
         return {}
@@ -218,7 +186,7 @@ class InterpolantFilter(LearnedFilter):
     Params = InterpolantParams
     online_iters_per_level = 16
     sized_widths, sized_length, sized_online = ("width",), True, True
-    sized_longer = True   # a larger problem is undertrained otherwise (quadratic n = 40, N = 10^4: FMF 0.706 -> 0.396)
+    sized_longer = True   # a larger problem is undertrained otherwise (code-notes: longer spin-ups)
     VALIDATION_DRAWS = 512   # rows of the held-out loss (its pairs repeated with fixed draws)
     search_space = {"stage1": {**TRAINING_SPACE, "steps": int_range(3, 20), "smoothing": linear_range(0.0, 0.3),
                                "time_scale": log_range(2.0, 100.0)},

@@ -6,45 +6,23 @@ each forecast particle is moved by the composed map of paper ``eq:KRFcomposed``:
 
     x_a^i = S(., y_obs)^{-1}( S(X^i, Y^i) )
 
-(the paper writes ``S(y, x)``; genfilter's networks take ``(x, y)``). Per analysis step:
+(the paper writes ``S(y, x)``; genfilter's networks take ``(x, y)``). :meth:`KRF.fit` takes AdamW steps
+on the NLL over mini-batches of the (optionally jittered) pairs; :meth:`KRF.transport` inverts
+coordinate-wise at ``y_obs`` from each particle's own ``x``, with a tail continuation beyond the range of
+the forecast ``x_k`` (``tail_slope``, ``tail_z``; :mod:`genfilter.nn.monotone`). An inversion residual
+above ``tol`` raises :class:`genfilter.errors.InversionError`.
 
-* :meth:`KRF.fit`: ``spinup_iters`` (first step) or ``online_iters`` (later, warm-started)
-  AdamW steps on the NLL, on mini-batches of the pairs, optionally kernel-smoothed
-  (``smoothing``: Gaussian jitter of that std added to both ``x`` and ``y`` of each batch);
-* :meth:`KRF.transport`: ``z = S(X^i, Y^i)`` with trunk and head in float32 (``z`` is only the
-  target of the inversion), then the coordinate-wise two-precision inversion at ``y_obs`` from
-  each particle's own ``x`` as the start of its bracket walk, with the tail continuation beyond
-  the range of the forecast ``x_k`` (``tail_slope``, ``tail_z``; both described in
-  :mod:`genfilter.nn.monotone`). An inversion residual above ``tol`` raises
-  :class:`genfilter.errors.InversionError`.
+``tail_z`` limits the continuation's target to ``+-tail_z`` (default 6: probability 2e-9 under the N(0, 1)
+reference): an isolated forecast particle, mapped by an untrained extrapolation of the trunk, otherwise
+lands far beyond the data and feeds back through its next observation. ``y_smoothing`` (faded by the size
+rule where the pairs per input are many: :func:`faded_bandwidth`) smooths the pairs' ``y`` alone, as OTF
+smooths its pairs, so the learned map depends on ``y`` more smoothly and the composed map moves fewer
+particles between modes; ``y_kernel="regression"`` moves each x along the pairs' regression on y with it.
+Measurements for both: ``docs/notes/code-notes.md`` (*KRF*).
 
-Why ``tail_z``: at N = 10^4 the online budget (``online_iters`` mini-batches) draws each particle
-about 1.6 times per step, so a forecast particle far from the others (on the quadratic model a
-rotated tail particle, whose own ``y = x^2`` is then 30 standard deviations out) is mapped by an
-untrained extrapolation of the trunk: ``z = S(X^i, Y^i)`` reached 16 in components unrelated to
-that ``y``, the linear continuation put the particle 14 units beyond the data, its next ``y`` was
-further out still, and the run grew to ``|x| = 8e4`` by step 20 (seed 601; mean aa-SW2 9.6).
-Limiting the continuation's target to ``+-tail_z`` (default 6: probability 2e-9 under the N(0, 1)
-reference) breaks this feedback and changes nothing inside the data range.
-
-``y_smoothing`` (default 0.3, faded by the size rule where the pairs per input are many:
-:func:`faded_bandwidth`) smooths the pairs' ``y`` alone, as OTF smooths its pairs (``sqrt(1-h^2) y +
-h xi``): the learned map then depends on ``y`` more smoothly, and the composed map moves fewer particles
-between modes where few pairs lie near the observation. Lorenz-63, 50 steps, mean aa-SW2 at h = 0.3
-against none: N = 100, seeds 0-9, 3.66 against 4.68; N = 1000, seeds 0-4, 1.69 against 2.56; N = 250,
-seeds 0-9, 3.40 against 3.31. Quadratic, N = 10^4, 20 steps, seeds 0-2: n = 10 0.243 against 0.302; n =
-2 lost (see :func:`faded_bandwidth`). Linear-Gaussian, N = 2000, 10 steps, seeds 0-2, error/floor at n =
-4 / 6 / 8: 1.90 / 3.04 / 2.39 against 2.16 / 3.07 / 2.48. ``y_smoothing=0`` is the unsmoothed fit. With
-``y_kernel="regression"`` each particle's x moves along the pairs' linear regression on y with its jittered
-y, so a Gaussian joint keeps its law; at a strong bandwidth an unmoved x loses y's pull (static Gaussian,
-N = 250, h = 0.8: posterior mean 0.72 for the exact 1.2, 1.19 with the move). It is not the default: at the
-written 0.3 it lost on Lorenz-63 (docs/measurements.md).
-
-Option ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map
-``w = L^{-1}(x - K y)`` (``K`` from :func:`genfilter.filters.enkf.ensemble_gain`; exact for
-Gaussians, the stochastic EnKF at an identity network) and learns the network on ``w``; it is
-better on linear-Gaussian models but worse on the bimodal quadratic benchmark, so it is off by
-default.
+``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map ``w = L^{-1}(x - K y)``
+(exact for Gaussians) and learns the network on ``w``: better on linear-Gaussian models, worse on the
+bimodal quadratic benchmark, so off by default.
 """
 from __future__ import annotations
 
@@ -97,19 +75,14 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
     online_lr: float = like(TrainingParams, "online_lr", 3e-4)
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
-                                       "lost on linear-Gaussian posteriors with it (n = 4 / 6 / 8: error/floor "
-                                       "2.99 / 4.34 / 3.51 against 2.16 / 3.09 / 2.48); its own linear part is ``affine``")
+                                       "lost on linear-Gaussian posteriors with it; its own linear part is ``affine``")
 
 
 # Pairs per input (the size rule's r) up to which KRF's y-smoothing keeps its written bandwidth.
 Y_SMOOTHING_FULL_UP_TO = 10.0
 
 # Below half the reference's pairs per input, KRF's pairs get kernel smoothing (``smoothing``) of
-# this std. Mean aa-SW2 against none: Lorenz-63 N = 100 (r = 0.375), 50 steps, seeds 0-39, 3.42
-# against 3.75; quadratic n = 10, N = 250 (r = 0.25), seeds 0-5, 0.341 against 0.361; n = 30,
-# N = 10^3 (r = 0.33), seeds 0-2, 0.265 against 0.292; linear-Gaussian n = 6, N = 100, error/floor
-# 1.96 against 2.20. At Lorenz-63 N = 250 (r = 0.94) it lost (seeds 0-9: 3.40 against 2.98), hence
-# the threshold; r >= 1 (the bench's sizes, N = 10^4) is untouched.
+# this std; r >= 1 (the bench's sizes, N = 10^4) is untouched (code-notes: KRF).
 FEW_PAIRS_SMOOTHING, FEW_PAIRS_SMOOTHING_BELOW = 0.2, 0.5
 
 
@@ -117,11 +90,7 @@ def faded_bandwidth(h: float, dim_x: int, dim_y: int, n_particles: int) -> float
     """KRF's ``y_smoothing`` for a problem's size: the written ``h`` up to r = 10 pairs per input
     (:func:`~genfilter.filters.learned.pairs_per_input`), then ``h * 10 / r``. A smoothing bandwidth
     has to shrink as the pairs grow, or its bias stays where the fit no longer needs the
-    regularisation. Quadratic, N = 10^4, 20 steps, mean aa-SW2: at n = 2 (r = 50) h = 0.3 doubled the
-    first analysis's error (seeds 3-5: 0.043 / 0.095 / 0.063 against 0.019 / 0.035 / 0.026) and lost
-    over the cycle (seeds 0-5: 0.215 against 0.152); that first error grows as h^2 (seed 1: 0.013,
-    0.019, 0.036, 0.055 at h = 0, 0.1, 0.2, 0.3), so the rule's 0.06 there adds about 0.002. At n = 10
-    (r = 10) h = 0.3 gained over the cycle (seeds 0-2: 0.243 against 0.302)."""
+    regularisation (the error it adds grows as h^2)."""
     r = pairs_per_input(dim_x, dim_y, n_particles)
     if r <= Y_SMOOTHING_FULL_UP_TO * (1 + 1e-9):   # r = 10 exactly (n = 10, N = 10^4) keeps h
         return float(h)
@@ -134,7 +103,7 @@ class KRF(LearnedFilter):
     name = "krf"
     Params = KRFParams
     online_iters_per_level = 16
-    # a smaller online batch did not help KRF (Lorenz-63, N = 250: 3.25 against 2.48): it keeps its own
+    # a smaller online batch did not help KRF: it keeps its own
     sized_widths, sized_length, sized_online = ("width",), True, False
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(500, 3000, log=True),
                                "head_width": int_range(8, 64, log=True), "quad_nodes": int_range(4, 16),
@@ -143,23 +112,17 @@ class KRF(LearnedFilter):
 
     @classmethod
     def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
-        """The shared rule, and OTF's online rate for the budget
-        (:func:`~genfilter.filters.learned.level_rate`): at the written rate level 16 was worse than
-        level 4 (quadratic n = 10, N = 10^4, seeds 2000-2002: 0.557 / 0.728 / 0.369 against
-        0.342 / 0.217 / 0.281); the rule gives 7.5e-5 there.
-
-        And below N = 10^3 the online steps make the written passes over the pairs
-        (:func:`~genfilter.filters.learned.online_passes`: 17 iterations at N = 100 and 250, 32 at 500):
-        at N = 100 the written 64 refit 100 pairs 64 times a step. Lorenz-63, mean aa-SW2 (this
-        project's machine): N = 250, seeds 0-4, 2.73 against 3.98; N = 100, seeds 0-9, 4.68 against 5.34."""
+        """The shared rule; the online rate falls above the written budget level
+        (:func:`~genfilter.filters.learned.level_rate`); below N = 10^3 the online steps make the
+        written passes over the pairs (:func:`~genfilter.filters.learned.online_passes`); ``y_smoothing``
+        fades where the pairs per input are many (:func:`faded_bandwidth`); and where they are fewer
+        than half the reference's, jitter on the pairs (``smoothing``) regularises the fit. Measurements:
+        ``docs/notes/code-notes.md`` (*KRF*)."""
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base),
                 "online_iters": online_passes(base, n_particles),
                 "y_smoothing": faded_bandwidth(base.y_smoothing, dim_x, dim_y, n_particles)}
-        # No held-out early stopping at any size (it was on below r = 1): with 20 of 100 pairs its
-        # held-out NLL is ruled by the few pairs the conditioners extrapolate to, so it stopped the
-        # spin-up at 40-100 of 401 iterations and left a Gaussian posterior 1.4x too wide
-        # (docs/measurements.md, "KRF's hold-out at small N"). Where the pairs per input are fewer
-        # than half the reference's, the fit is regularised by jitter on its pairs instead.
+        # No held-out early stopping at any size: with few pairs the held-out NLL is ruled by the pairs
+        # the conditioners extrapolate to, and it stopped the spin-up far too early (code-notes: KRF).
         if pairs_per_input(dim_x, dim_y, n_particles) < FEW_PAIRS_SMOOTHING_BELOW:
             rule["smoothing"] = FEW_PAIRS_SMOOTHING
         return rule
@@ -175,7 +138,7 @@ class KRF(LearnedFilter):
 
         ``K = C_xy C_yy^{-1}`` (:func:`ensemble_gain`, on the CPU in float64) and
         ``L L^T = C_xx - K C_yx`` from the standardised pairs: the exact KR map of a Gaussian
-        joint (notes/algorithms.md §5.4), so the network only learns the non-Gaussian remainder;
+        joint, so the network only learns the non-Gaussian remainder;
         with the network at its identity initialisation the analysis is exactly the stochastic
         EnKF. Without ``affine``: ``K = 0``, ``L = I``.
         """

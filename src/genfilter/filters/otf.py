@@ -8,22 +8,20 @@ posterior ``P_{X|Y=y}``, found as the saddle point of the quadratic-cost semi-du
 Both the critic ``f`` (scalar) and the map ``T = x + net(x, y)`` are residual networks; the map's
 output layer starts at zero, so training starts from the identity. Training alternates
 ``map_steps`` AdamW steps on ``T`` with one step on ``f`` (with ``lr_f = critic_lr_ratio * lr_T <
-lr_T``, notes §1.5), on a fresh independent pairing ``(X̄, Y)`` at every step. The joint pairs are
-kernel-smoothed (``smoothing``, as the interpolants' targets are): the empirical joint's conditional at
-an observed ``y^i`` is the single point ``x^i``, and a map trained on towards it, step after step, shrank
-Lorenz-63 ensembles to one mode within 20 steps. The price is a known bias: the smoothed joint's
-correlation is (1 − h²) times the true one, so a posterior with correlation ρ² between x and y has its
-variance inflated by (1 − (1 − h²)² ρ²) / (1 − ρ²) (static Gaussian, ρ² = 0.8, h = 0.15: +18 %);
-``kernel="regression"`` (:meth:`~genfilter.filters.learned.LearnedFilter.smooth_pairs`) removes it.
+lr_T``: alternating descent-ascent need not converge, a slower critic steadies it), on a fresh pairing
+``(X̄, Y)`` at every step. The joint pairs are kernel-smoothed (``smoothing``): the empirical joint's
+conditional at an observed ``y^i`` is the single point ``x^i``, and a map trained towards it, step after
+step, shrinks ensembles to one mode. The price is a known bias: the smoothed joint's correlation is
+(1 − h²) times the true one, which widens a Gaussian posterior; ``kernel="regression"``
+(:meth:`~genfilter.filters.learned.LearnedFilter.smooth_pairs`) removes it.
 The analysis is one network evaluation, ``x_a^i = T(x^i, y_obs)``. At the saddle ``J`` estimates
 ``½ E_y W₂²(P_X, P_{X|Y})`` (in standardised units); ``fit`` returns it as ``"saddle"``.
 
 With ``members = K > 1`` (every learned filter has it, :class:`~genfilter.filters.learned.LearnedFilter`) the
 filter is a committee: K independently initialised pairs of networks train on the same pairs, and each step
-every particle is carried by one of them, a fresh random 1/K of the ensemble each. Where a single map splits
-the particles between the modes of a posterior moves from step to step with its initialisation and
-mini-batches (README), and those errors of the members are independent, so the mixture's weights err less.
-It costs K times the training.
+every particle is carried by one of them, a fresh random 1/K of the ensemble each. How a single map splits
+the particles between a posterior's modes varies with its initialisation and mini-batches, independently
+across members, so the mixture's weights err less; it costs K times the training.
 """
 from __future__ import annotations
 
@@ -55,10 +53,10 @@ class OTFParams(NetParams, TrainingParams, KernelParams):
     lr: float = like(TrainingParams, "lr", 3e-3, doc="spin-up learning rate of the map T")
     online_lr: float = like(TrainingParams, "online_lr", 3e-4, doc="online learning rate of the map T")
     online_schedule: str = like(TrainingParams, "online_schedule", "cosine",
-                                doc="online schedule: cosine decays to zero within each step (issue 12)")
+                                doc="online schedule: cosine decays to zero within each step")
     grad_clip: float = like(TrainingParams, "grad_clip", 1.0, doc="gradient-norm clip per network (0 = off)")
     map_steps: int = param(4, lo=1, hi=1000, doc="map (T) steps per critic (f) step")
-    critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: notes §1.5)")
+    critic_lr_ratio: float = param(0.5, lo=1e-4, hi=1.0, doc="lr_f / lr_T (keep below 1: a slower critic)")
     critic_width: int = like(NetParams, "width", 64, doc="hidden width of the critic f")
     critic_depth: int = like(NetParams, "depth", 2, doc="residual blocks of the critic f")
     critic_layernorm: bool = param(False, keyless_default=True,
@@ -80,10 +78,9 @@ class OTF(LearnedFilter):
 
     name = "otf"
     Params = OTFParams
-    # a smaller online batch made the max-min noisier (Lorenz-63, N = 250: 5.40 against 3.80 with the
-    # written batch): OTF keeps its online batch
+    # a smaller online batch made the max-min noisier: OTF keeps its online batch
     sized_widths, sized_length, sized_online = ("width", "critic_width"), True, False
-    sized_batch = True   # a less noisy max-min on larger problems (quadratic n = 20, N = 10^4: 0.657 -> 0.332)
+    sized_batch = True   # a less noisy max-min on larger problems
     online_iters_per_level = 8  # outer iterations per budget level (paper code: 16, of 15 map steps)
     search_space = {"stage1": {**TRAINING_SPACE, "spinup_iters": int_range(200, 2000, log=True),
                                "map_steps": int_range(1, 8), "critic_lr_ratio": log_range(0.1, 1.0),
@@ -95,33 +92,17 @@ class OTF(LearnedFilter):
         """The shared rule, the online rate for the budget, tanh where the pairs are few for many inputs, and a
         normalised critic and a committee of two maps where the inputs are many and the pairs are not few.
 
-        * Above the written online iterations the rate falls in proportion, so a higher level spends its
-          iterations on a more precise step, not a longer one. Quadratic n = 10, 3 seeds, mean aa-SW2
-          (level 0: 0.667 at N = 10³, 1.04 at 10⁴): level 16 at the written 10⁻³ gave 0.82 and 0.83, at
-          3·10⁻⁴ 0.64 and 0.55, at 10⁻⁴ 0.60 and 0.56; the rule gives 2.5·10⁻⁴.
-        * Where ``few_pairs_for_many_inputs``: ``act="tanh"`` for both networks, at ``input_width``
-          (the interpolants' per-coordinate width: 128 at n = 30, N = 10³; 77 at n = 12). There the
-          observed coordinates' posteriors are narrow against the forecast; with SiLU the first analysis
-          did not follow y at all (README), and a saturating map squeezes them better (our reading of
-          these figures). Quadratic, 20 steps, mean aa-SW2, SiLU at 64 / tanh at 64 / the rule:
-          N = 10³, n = 30 (seeds 0–2; EnKF 0.924) 0.844 / 0.740 / 0.713; n = 20 (seeds 0–1) 0.628 /
-          0.611 / 0.539; n = 12 0.509 / 0.520 / 0.415; N = 2000, n = 30, seed 0, 0.685 / – / 0.524.
-          With more pairs tanh did not pay (n = 40, N = 10⁴, seeds 0–2: 0.560 against 0.525), so SiLU
-          and the width rule stay there.
+        * Above the written online iterations the rate falls in proportion
+          (:func:`~genfilter.filters.learned.level_rate`): a higher level buys a more precise step.
+        * Where ``few_pairs_for_many_inputs``: ``act="tanh"`` for both networks, at ``input_width``. There
+          the observed coordinates' posteriors are narrow against the forecast, and a saturating map
+          squeezes them better than SiLU; with more pairs tanh did not pay.
         * An ``act`` the user gave takes the widths the rule gives that activation here: tanh's wider
           ones, any other the width rule's (so ``act="silu"`` alone restores the former networks).
         * Where the inputs are more than the reference's 15 and the pairs are not few (r ≥ 1):
-          ``critic_layernorm``. Quadratic, 20 steps, mean aa-SW2 with / without it on the same seeds:
-          N = 10⁴, n = 40 (12 seeds) 0.561 / 0.577, n = 30 (5) 0.429 / 0.483, n = 20 (11) 0.391 /
-          0.414; r = 1: n = 20, N = 2000 (4) 0.454 / 0.488, n = 30, N = 3000 (3) 0.626 / 0.642; better on
-          24 of the 35 runs, by a median 0.027 (the means carry OTF's occasional runs whose mode weights
-          drift, with or without it). At 15 inputs it did not pay (n = 10, N = 10⁴, 3 seeds: 0.343 / 0.317), nor
-          with few pairs (n = 30, N = 10³, 3 seeds: 0.813 / 0.713), so neither changes.
-        * In the same regime: ``members=2``, a committee of two maps (module docstring). Quadratic, 20 steps,
-          mean aa-SW2 with two members / one, same seeds: N = 10⁴, n = 40 (12 seeds) 0.464 / 0.561, n = 30 (5)
-          0.361 / 0.429, n = 20 (11) 0.346 / 0.391; r = 1: n = 20, N = 2000 (4) 0.410 / 0.454, n = 30, N = 3000
-          (3) 0.527 / 0.626; better on 34 of the 35 runs, at twice the training.
-          At n = 10, N = 10³ (12 seeds: 0.429 / 0.455, within the noise) it does not pay its cost.
+          ``critic_layernorm`` and ``members=2`` (a committee of two maps, at twice the training).
+
+        Measurements: ``docs/notes/code-notes.md`` (*OTF*).
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
         act = base.act if "act" in given else "tanh"

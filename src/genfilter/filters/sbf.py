@@ -1,44 +1,26 @@
-"""SBF: the Schrödinger-bridge filter (paper ``sec:sbf``, min-energy drift ``eq:sbfcontrol``; notes §4).
+"""SBF: the Schrödinger-bridge filter (paper ``sec:sbf``, min-energy drift ``eq:sbfcontrol``).
 
 A conditional Schrödinger bridge over the state only: reference ``g dW`` on ``x`` over
 ``tau in [0, 1]`` with ``y`` frozen as a network input. Boundary ``tau = 0`` is the joint law
 ``P_{XY}`` (pairs ``(X^i, Y^i)``), boundary ``tau = 1`` the independent law ``P_X ⊗ P_Y``
 (pairs ``(X^σ(i), Y^i)``). Because ``y`` never moves, the joint bridge is the family of per-``y``
-bridges from ``P_{X|Y=y}`` to ``P_X`` (notes §4.3), so running the backward SDE from a forecast
-particle at ``y_obs`` samples the posterior.
+bridges from ``P_{X|Y=y}`` to ``P_X``, so running the backward SDE from a forecast particle at
+``y_obs`` samples the posterior.
 
 The forward policy ``Z`` and backward policy ``Ẑ`` are trained alternately as in SB-FBSDE
 (Chen, Liu & Theodorou 2022, the alternate scheme, eqs. 18-19): simulate trajectories under the
-frozen (EMA) policy of one direction, then fit the other by
-``E sum_j Δτ [½|Ẑ|² + g ∇·Ẑ + Zᵀ Ẑ]`` (implicit score matching; its minimiser is the time reversal
-of the simulated chain). Each such half-step is one IPF half-iteration, so several are needed
-from scratch: the first, with ``Z ≡ 0``, reverses plain diffusion and is biased (notes §4.4).
+frozen (EMA) policy of one direction, then fit the other by implicit score matching (its minimiser
+is the time reversal of the simulated chain). Each such half-step is one IPF half-iteration, so
+several are needed from scratch: the first, with ``Z ≡ 0``, reverses plain diffusion and is biased.
+The discretisation is :class:`SchrodingerBridge`'s.
 
-Discretisation (K Euler-Maruyama steps on the grid ``τ_j = (j/K)^grid_power``, interval ``j``
-of length ``Δ_j`` labelled by its midpoint ``s_j``): forward
-``X_{j+1} = X_j + g Z(s_j, X_j) Δ_j + g √Δ_j ξ``; backward
-``X_j = X_{j+1} + g Ẑ(s_j, X_{j+1}) Δ_j + g √Δ_j ξ``. The grid is finer near ``τ = 0`` because the
-Euler reverse kernel's fixed variance ``g² Δ_j`` (the true one is smaller where the marginal
-narrows) inflates the analysis spread, most where the posterior side is narrow. For this pair of
-chains the exact reverse-kernel mean gives
-``Ẑ(s_j, x) = g ∇log p_{j+1}(x) − E[Z(s_j, X_j) | X_{j+1} = x]``, so the loss pairs each point
-with the drift actually used in the simulated step (stored), and both policies are only ever
-queried at the K labels they were trained on. The analysis runs all K backward steps.
-
-Kernel smoothing (``smoothing`` h, default 0.15): each IPF stage simulates from a fresh smoothed
-copy ``√(1−h²)(X, Y) + hξ`` of the standardised pairs, as OTF trains on. Unsmoothed, the bridge
-follows the empirical joint, whose conditional at an observed ``y`` rests on a few particles, and
-the two sign-symmetric modes of a Lorenz-63 ensemble drift apart (N = 10³, seed 2: share of
-x > 0 0.47 → 0.70 over steps 1-7 against the reference's 0.50, mean aa-SW2 4.37; smoothed 1.89;
-seeds 0-4: 3.91 → 2.52). The price is a wider Gaussian posterior: the smoothed joint's
-correlation is (1−h²)ρ, unless ``kernel="regression"`` (the kernel then follows the pairs' regression).
-
-Decorrelated pairs (``decorrelate``, :class:`genfilter.filters.learned.LearnedFilter`): the bridge
-of ``u = x − K y`` runs at the weaker diffusion ``DECORRELATED_G`` unless ``g`` is given (below).
-
-Divergence: exact for ``dim_x <= exact_div_max_dim`` and Hutchinson (Rademacher probes) above,
-both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (closed-form forward-mode
-tangents), so the parameter gradient needs only first-order autograd.
+Kernel smoothing (``smoothing`` h): each IPF stage simulates from a fresh smoothed copy
+``√(1−h²)(X, Y) + hξ`` of the standardised pairs, as OTF trains on; unsmoothed, the bridge follows the
+empirical joint and the sign-symmetric modes of a Lorenz-63 ensemble drift apart. The price is a wider
+Gaussian posterior, unless ``kernel="regression"``. Decorrelated pairs (``decorrelate``) run at the
+weaker diffusion ``DECORRELATED_G`` unless ``g`` is given. Measurements: ``docs/notes/code-notes.md``
+(*SBF*). Divergence: exact for ``dim_x <= exact_div_max_dim``, Hutchinson (Rademacher probes) above,
+both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (first-order autograd only).
 """
 from __future__ import annotations
 
@@ -58,9 +40,7 @@ __all__ = ["SBF", "SBFParams", "SchrodingerBridge", "DECORRELATED_G"]
 # The reference diffusion of a bridge between decorrelated pairs u = x − K y (``decorrelate``), where
 # g is not given. Such pairs look jointly Gaussian, so u is nearly independent of y and the bridge's
 # two ends (the posterior of u and its prior) share one law: the exact bridge then barely moves a
-# particle, and the reference noise is what the learned drifts must undo. Linear-Gaussian n = 4 / 6 / 8,
-# N = 2000, 10 steps, seeds 0-5, error/floor: 1.92 / 2.04 / 2.16 against 2.24 / 2.72 / 3.24 at g = 1
-# (g = 0.5 on seeds 0-2: 1.90 / 2.20 / 2.08). Raw pairs keep g: on the quadratic model g = 0.5 lost.
+# particle, and the reference noise is what the learned drifts must undo. Raw pairs keep g.
 DECORRELATED_G = 0.3
 
 
@@ -105,6 +85,14 @@ class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams):
 
 class SchrodingerBridge:
     """Two policies on a fixed grid, their simulators and the alternating (IPF) trainer.
+
+    K Euler-Maruyama steps on the grid ``τ_j = (j/K)^grid_power``, interval ``j`` of length ``Δ_j``
+    labelled by its midpoint ``s_j``: forward ``X_{j+1} = X_j + g Z(s_j, X_j) Δ_j + g √Δ_j ξ``, backward
+    ``X_j = X_{j+1} + g Ẑ(s_j, X_{j+1}) Δ_j + g √Δ_j ξ``. The grid is finer near ``τ = 0``, where the Euler
+    reverse kernel's fixed variance ``g² Δ_j`` inflates the analysis spread most. The exact reverse-kernel
+    mean gives ``Ẑ(s_j, x) = g ∇log p_{j+1}(x) − E[Z(s_j, X_j) | X_{j+1} = x]``, so the loss
+    ``E sum_j Δτ [½|Ẑ|² + g ∇·Ẑ + Zᵀ Ẑ]`` pairs each point with the drift used in its simulated step
+    (stored), and both policies are queried only at the K labels they were trained on.
 
     ``y`` may have zero columns (an unconditional bridge, used by the tests on Gaussian
     boundaries). Tensors live on ``device``; all randomness comes from ``gen``.
@@ -197,7 +185,7 @@ class SchrodingerBridge:
         return torch.stack(xs), torch.stack(zs)
 
     def _loss(self, net: ConditionalNet, pts: torch.Tensor, other: torch.Tensor, y: torch.Tensor, b: int):
-        """One mini-batch of ``E sum_j Δτ [½|u|² + g ∇·u + vᵀu]`` (notes §4.2): ``b`` trajectories
+        """One mini-batch of ``E sum_j Δτ [½|u|² + g ∇·u + vᵀu]``: ``b`` trajectories
         × all K rows, ``pts`` (K, M, n) the query points, ``other`` (K, M, n) the stored drifts v."""
         K, M, n = pts.shape
         idx = torch.randperm(M, generator=self.gen, device=self.device)[:b]
@@ -271,9 +259,8 @@ class SBF(LearnedFilter):
     # widths, and the online rate below N = 10^3 (where the online batch makes more passes)
     sized_widths, sized_length, sized_online = ("width",), False, False
     sized_online_lr = True
-    # less noisy IPF half-steps on larger problems (quadratic n = 20, N = 10^4: 0.532 -> 0.384), at every N:
-    # the trajectories are simulated afresh, so the pairs do not cap it (n = 30, N = 10^3: 0.752 -> 0.713);
-    # and with more pairs (n = 10, N = 10^4, seeds 0-2: 0.518 -> 0.411 at 101 trajectories)
+    # less noisy IPF half-steps on larger problems and with more pairs, at every N: the trajectories
+    # are simulated afresh, so the pairs do not cap it (trajectory_growth)
     sized_batch = "trajectories"
     search_space = {"stage1": {**TRAINING_SPACE, "batch_size": int_range(16, 128, log=True),
                                "spinup_iters": int_range(100, 600, log=True), "spinup_stages": int_range(2, 6),

@@ -140,7 +140,7 @@ class ResMLP(nn.Module):
 
 class TimeEmbedding(nn.Module):
     """Sinusoidal features of ``tau in [0, 1]``: ``cos(w_k s tau), sin(w_k s tau)``,
-    ``w_k = P^(-k/(D/2))``. ``scale`` s and ``max_period`` P are set for unit time (notes §2.4):
+    ``w_k = P^(-k/(D/2))``. ``scale`` s and ``max_period`` P are set for unit time:
     the 10 000 period of integer diffusion indices would make every feature nearly constant."""
 
     def __init__(self, dim: int = 16, scale: float = 100.0, max_period: float = 50.0) -> None:
@@ -228,8 +228,7 @@ class CoordinatewiseNet(nn.Module):
     A shared network of width w spreads one hidden layer over all n outputs; here each output has the
     whole hidden layer, and the one-hot selects which function it computes. Where the pairs are few for
     the number of inputs (quadratic n = 30, N = 10^3), the shared layer could not be made wide enough for
-    n outputs without overfitting, and this one could (README, *Settings that follow the problem's
-    size*). The price is n rows per particle: n times the arithmetic of a shared network of the same width.
+    n outputs without overfitting, and this one could (docs/notes/few-pairs.md). The price is n rows per particle: n times the arithmetic of a shared network of the same width.
     Returns (B, n, per_coord).
     """
 

@@ -1,66 +1,27 @@
 """Monotone triangular map of the Knothe–Rosenblatt filter (paper ``sec:KRF``, loss ``eq:KRF``).
 
-The paper writes the map ``S(y, x)``; here, as for every network in genfilter, the arguments
-are ``(x, y)``: ``S(x, y)``. In standardised units, component ``k = 1..n`` (each sees the whole
-``y``)::
+The paper writes the map ``S(y, x)``; here, as for every network in genfilter, the arguments are
+``(x, y)``. In standardised units, component ``k = 1..n`` (each sees the whole ``y``)::
 
     S_k(x_<=k, y) = c_k(x_<k, y) + x_k * sum_q w_q r(g_k(x_k s_q; x_<k, y)),   r = softplus + eps
 
-i.e. ``c_k + int_0^{x_k} r(g_k(t)) dt`` by Gauss–Legendre quadrature on [0, 1] after the
-substitution ``t = x_k s``. The log-derivative in the loss is the *exact* derivative of this
-discretised map (the map that is inverted), in closed form::
+i.e. ``c_k + int_0^{x_k} r(g_k(t)) dt`` by Gauss–Legendre quadrature on [0, 1]. The log-derivative in
+the loss is the *exact* derivative of this discretised map, the map that is inverted
+(``dS_k/dx_k = sum_q w_q [r(g_q) + x_k s_q sigmoid(g_q) dg/dt(x_k s_q)]``), not ``r(g(x_k))``, which the
+paper's code uses and so maximises the likelihood of a map it does not invert.
 
-    dS_k/dx_k = sum_q w_q [ r(g_q) + x_k s_q sigmoid(g_q) dg/dt(x_k s_q) ],
+One network serves every component: a residual MLP ("trunk") on ``[y, x * mask_<k, onehot(k)]``,
+evaluated for all k in one batched call, returns the shift ``c_k`` and the parameters ``(u, a)`` of a
+small head ``g_k(t) = b + sum_j a_j tanh(u_j + v_j t)`` (``v`` shared), so the quadrature and every
+root-finding iteration re-evaluate only the head. ``g`` is bounded in ``t``, so each ``S_k`` is linear
+in its far tails. The trunk runs in its parameters' dtype (float32); the head in its inputs' dtype.
 
-not ``r(g(x_k))`` (the derivative of the exact integral, not of the quadrature; the paper's
-code uses that and so maximises the likelihood of a map it does not invert).
-
-One network serves every component: a residual MLP ("trunk") on
-``[y, x * mask_<k, onehot(k)]`` evaluated for all k in one batched call, returning the shift
-``c_k`` and the parameters ``(u, a)`` of a small head that is cheap to evaluate at many ``t``::
-
-    g_k(t) = b + sum_j a_j tanh(u_j + v_j t)         (v shared, learned)
-
-so the quadrature and every root-finding iteration re-evaluate only the head; the trunk runs
-once per component. ``g`` is bounded in ``t``, so each ``S_k`` is linear in its far tails.
-
-Precision: the trunk always runs in its parameters' dtype (float32 by default). The head runs
-in the dtype of its inputs: :meth:`forward` takes ``head_dtype`` (float64 for diagnostics and
-tests), and :meth:`invert` solves with a float32 head first and polishes in float64 (below).
-
-Inversion (:meth:`invert`), for ``k = 1..n`` in turn and all particles at once: the trunk gives
-``(c_k, u, a)`` at the analysis ``x_<k`` (float32), then the 1-D equations
-``S_k(x_<k, xi, y) = z_k`` are solved by :func:`genfilter.roots.solve_increasing`:
-
-1. coarse, float32 head: expanding bracket from the start ``x_init[:, k]`` (first step 0.5),
-   then safeguarded Newton to ``|residual| <= 1e-5 (1 + |z_k - c_k|)``;
-2. polish, float64 head on the same float32 trunk outputs: up to three chord steps
-   ``xi -= f(xi) / slope`` with the float32 Newton slope, evaluating only particles above the
-   goal ``min(1e-9 (1 + |z_k - c_k|), tol / 100)``; the few left after that get a full float64
-   safeguarded solve from their current point (bracket step ``1e-5 (1 + |xi|)``).
-
-A float64 residual above ``tol`` raises :class:`genfilter.errors.InversionError`. Walking out
-from a start inside the data finds the root of the region where the map was trained (far
-outside it the fixed-node quadrature of a localised slope bump need not stay monotone, so a
-global bracket could hold spurious far roots); the walk ends by ``|xi| = |z_k - c_k| / eps`` at
-the latest (``|S_k - c_k| >= eps |xi|``).
-
-Tails: the map is identified only on the range of the training ``x_k``. Conditioned on an
-observation and an analysis ``x_<k`` where training pairs are sparse, the learned ``S_k`` can be
-flat (slope at ``eps``) beyond that range, and a tail ``z_k`` then lands ``|dz| / eps`` away.
-With ``bounds`` (the training range), a root outside it is replaced by the root of ``S_k``
-continued linearly from the crossed bound with slope ``max(dS_k/dx_k(bound), tail_slope)``, never
-further out than the learned root; roots inside the range are unchanged. With ``tail_z > 0`` the
-continuation is solved for ``z_k`` limited to ``[-tail_z, tail_z]``: a target far out in the
-reference's tail (``|z_k| = 16`` to ``570`` seen, where ``S(X^i, Y^i)`` was evaluated at an
-isolated forecast particle) then lands at most where ``z_k = +-tail_z`` would, instead of
-``|z_k|`` units beyond the data. And the later components' conditioners see each recovered
-``x_<k`` clamped into the training box: a root that the continuation put beyond the data is kept
-as the analysis, but ``S_k`` is not evaluated at inputs it never saw (Lorenz-63, N = 100, seed 28:
-the continuation put 7 of 100 particles beyond the range of x₁ at step 3, x₂'s and x₃'s maps then
-extrapolated in x₁, and 4 particles landed 11 forecast std below x₃'s range, a divergence; over seeds
-0–39 mean aa-SW2 3.93 with every seed finished, against 4.07 on the 39 the former code finished,
-−0.19 ± 0.14 per seed).
+:meth:`MonotoneTriangularMap.invert` solves coordinate by coordinate, all particles at once. The map is
+identified only on the range of the training ``x_k``; beyond it the learned ``S_k`` can be flat, so a
+root outside that range is replaced by the root of ``S_k`` continued linearly from the crossed bound,
+the continuation's target is limited to ``±tail_z``, and the later components' conditioners see each
+recovered ``x_<k`` clamped into the training box. Why, with the failures each step prevents:
+``docs/notes/code-notes.md`` (*KRF*).
 """
 from __future__ import annotations
 
@@ -174,10 +135,14 @@ class MonotoneTriangularMap(nn.Module):
         """Solve ``S(xa, y) = z`` for ``xa`` (float64, (N, n)) one coordinate at a time.
 
         ``z``: (N, n) float64 targets; ``y``: (1, m) or (N, m); ``x_init``: (N, n) starts of the
-        bracket walks (default 0). The two-precision solve and the tail continuation with
-        ``bounds = (lo, hi)`` (each (n,), the training range of each ``x_k``), ``tail_slope`` and
-        ``tail_z`` are described in the module docstring. Raises :class:`InversionError` if the
-        largest float64 residual (before the tail replacement) exceeds ``tol``.
+        bracket walks (default 0). For each k the trunk gives ``(c_k, u, a)`` at the analysis ``x_<k``;
+        :func:`genfilter.roots.solve_increasing` walks a bracket out from ``x_init[:, k]`` and runs
+        safeguarded Newton with a float32 head, then a float64 head polishes (chord steps, a full
+        float64 solve for the few left). With ``bounds = (lo, hi)`` (each (n,), the training range of
+        each ``x_k``) a root outside it is the root of the linear continuation from the crossed bound,
+        slope ``max(dS_k/dx_k(bound), tail_slope)``, for ``z_k`` limited to ``±tail_z`` (0: no limit).
+        Raises :class:`InversionError` if the largest float64 residual (before the tail replacement)
+        exceeds ``tol``.
 
         Diagnostics, one entry per coordinate: ``inversion_iters`` (coarse, polish) passes,
         ``bracket_steps`` (coarse, polish) expansion passes, ``tail_particles`` (roots replaced

@@ -2,7 +2,7 @@
 
 A learned filter pairs each observation ``Y^i`` with a source particle ``X̄ = X^j``, ``j ≠ i``:
 pairing a particle with its own observation would sample the joint, not the product, and
-break the conditioning (notes §0). These two draws are the only places that choose ``j``.
+break the conditioning. These two draws are the only places that choose ``j``.
 """
 from __future__ import annotations
 

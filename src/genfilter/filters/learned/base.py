@@ -54,7 +54,7 @@ class LearnedFilter(Filter):
 
     online_iters_per_level: ClassVar[int] = 16
     has_budget = True
-    # The tuning's search spaces (DESIGN §8): "stage1" the spin-up's architecture and training,
+    # The tuning's search spaces: "stage1" the spin-up's architecture and training,
     # "stage2" the online optimiser. Ranges are bounded so one trial costs at most a few default runs.
     search_space: ClassVar[dict[str, dict[str, Dim]]] = {"stage1": {}, "stage2": ONLINE_SPACE}
 
@@ -217,10 +217,9 @@ class LearnedFilter(Filter):
         """Under "auto", whether the pairs of a later step no longer look Gaussian while the filter
         transports u = x − K y. Then decorrelation ends for the rest of the run and the network is
         trained afresh on x: a first forecast can look Gaussian (a narrow initial law) and the
-        posterior stop being so later (Lorenz-63 with one Euler step per observation, seed 0:
-        Henze–Zirkler z −1.3 at the first step, 4.3 at the sixth at N = 100, 9.0 at the third at
-        N = 1000). One-way, since the warm-started network's input must keep its meaning, and at a
-        level of 10⁻⁵ per step, so that a long Gaussian run rarely leaves by chance."""
+        posterior stop being so later (``lorenz63-euler``). One-way, since the warm-started network's
+        input must keep its meaning, and at a level of 10⁻⁵ per step, so that a long Gaussian run
+        rarely leaves by chance."""
         if not (self.built and self.decorrelated and self.params.decorrelate == "auto"):
             return False
         return not self._test_pairs(x, y).gaussian
@@ -267,7 +266,7 @@ class LearnedFilter(Filter):
         """A mini-batch ``(x_joint, y, x_bar)``: joint pairs and an independent source draw.
 
         ``x_bar`` is drawn with fresh indices, independently of the joint pair's index, so it is
-        never paired with its own observation (that would break the conditioning, notes §0).
+        never paired with its own observation (that would break the conditioning).
         """
         i, j = independent_pairs(x.shape[0], size, self.gen)
         return x[i], y[i], x[j]

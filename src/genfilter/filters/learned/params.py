@@ -109,7 +109,7 @@ class KernelParams(Params):
                         doc="'isotropic': each standardised coordinate is smoothed alike; 'regression': x is "
                             "smoothed only in what its linear regression on y leaves, so a posterior is widened "
                             "by h times its own residual spread, not x's (a single analysis with informative "
-                            "observations: README); cycles at N = 100 did not gain")
+                            "observations: README)")
 
 
 # Stage 2 of the tuning (paper sec. IV-A): the online optimiser at a budget level. The level fixes the

@@ -13,14 +13,11 @@ __all__ = ["DETERMINED_RESIDUAL", "MAX_COMBINATION_DIM", "EXTRAPOLATION_WARN"]
 # A state coordinate whose regression residual on y has at most this share of its own spread is taken as
 # determined by the observations (10^-6: the gain's ridge leaves a noise-free observation's residual at 10^-9).
 DETERMINED_RESIDUAL = 1e-6
-# The largest state dimension for which combinations of coordinates are checked too (_keep_determined). The
-# check costs an N × n² product and an n × n eigenproblem per step; on one BLAS thread +5 ms at n = 40, N = 10^4,
-# +0.15 s at n = 500, N = 10^4, +3.2 s at this bound (n = 2048, N = 4000).
+# The largest state dimension for which combinations of coordinates are checked too (_keep_determined): the
+# check costs an N × n² product and an n × n eigenproblem per step (seconds at this bound).
 MAX_COMBINATION_DIM = 2048
 # How far (in spreads of the simulated observations) the realised observation may lie beyond their range
-# before a learned filter warns that its map extrapolates. Static bimodal prior, y = x + noise (N = 2000, the
-# simulated y reach 4.44; exact posterior mean 3.5 at y_obs = 5, 4.5 at 7): OTF gave 2.90 and 3.44, KRF 3.11 and
-# 3.70, SBF 3.15 and 3.65, where FMF (3.40, 4.38) and the interpolants follow the observation.
+# before a learned filter warns that its map extrapolates (there OTF, KRF and SBF lag the exact posterior).
 EXTRAPOLATION_WARN = 0.5
 
 
@@ -45,18 +42,16 @@ def _keep_determined(xa: np.ndarray, x: np.ndarray, y: np.ndarray, y_obs: np.nda
 
     There ``x_k = (K y)_k + u_k`` with u_k (nearly) the same for every particle (a noise-free linear
     observation of x_k, or of x_k plus observed terms), so the posterior is the point mass at
-    ``(K y_obs)_k + u_k``. The networks cannot represent a conditional without spread: with y_0 = x_0
-    exactly (N = 1000, x_0's prior std 2) OTF's analysis of x_0 had a std of 0.41, FMF's 0.38, SBF's 0.48,
-    KRF's 0.08, where the EnKF's is exact. Each particle keeps its own residual u_k, so a residual of tiny spread
-    keeps it. With no more particles than m + 1 the regression fits every coordinate exactly in the sample
-    (N = 8, m = 10 left every residual at 10⁻⁸), which says nothing, so nothing is set there.
+    ``(K y_obs)_k + u_k``, which the networks cannot represent (the EnKF's analysis is exact there). Each
+    particle keeps its own residual u_k, so a residual of tiny spread keeps it. With no more particles than
+    m + 1 the regression fits every coordinate exactly in the sample, which says nothing, so nothing is set.
 
     The same holds for a combination c·x whose residual has no spread: a conserved quantity of the model
     (x_2 = x_0 + x_1 in every particle, so c·K = 0) or a noise-free observation of a sum. Each particle's
     analysis is moved, by the shortest step in units of each coordinate's spread, onto the value its forecast
-    gives that combination (before, x_2 − x_0 − x_1 came out with a std of 0.004 (KRF) to 0.12 (SIF-SDE) where
-    it is 0 in every particle). This needs more particles than n + m + 1, or the sample alone leaves
-    directions without spread, and at most ``MAX_COMBINATION_DIM`` coordinates (its cost: there)."""
+    gives that combination. This needs more particles than n + m + 1, or the sample alone leaves directions
+    without spread, and at most ``MAX_COMBINATION_DIM`` coordinates. Measurements: ``docs/notes/code-notes.md``
+    (*What the ensemble fixes outside the map*)."""
     n_particles, dim_x = x.shape
     if n_particles <= y.shape[1] + 1:
         return
