@@ -7,11 +7,13 @@ spaces; :mod:`.sizing` the size rule; :mod:`.standardize` the standardisation of
 """
 from .base import LearnedFilter
 from .committee import MEMBER_SEED_STRIDE
-from .params import (BUDGET_LEVELS, KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, NetParams,
-                     TimeParams, TrainingParams)
+from .params import (BUDGET_LEVELS, DECORRELATE, KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams,
+                     NetParams, TimeParams, TrainingParams)
+from .projection import DETERMINED_RESIDUAL, EXTRAPOLATION_WARN, MAX_COMBINATION_DIM
 from .projection import _pair_regression  # noqa: F401  (tests read the regression kernel's gain)
-from .sizing import (few_pairs_for_many_inputs, input_growth, input_width, level_rate, many_inputs, online_passes,
-                     pairs_per_input, sized_settings, trajectory_growth)
+from .sizing import (GROWTH_CAP, PASS_EXPONENT, REFERENCE_INPUTS, REFERENCE_N, REFERENCE_PAIRS_PER_INPUT, WIDTH_CLIP,
+                     WIDTH_EXPONENT, few_pairs_for_many_inputs, input_growth, input_width, level_rate, many_inputs,
+                     online_passes, pairs_per_input, sized_settings, trajectory_growth)
 from .spinup_cache import reuse_spinups
 from .standardize import Standardizer
 
@@ -19,4 +21,7 @@ __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Holdou
            "Standardizer", "BUDGET_LEVELS", "MEMBER_SEED_STRIDE",
            "sized_settings", "pairs_per_input", "many_inputs", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
-           "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE", "KERNELS", "level_rate"]
+           "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE", "KERNELS", "level_rate",
+           # the constants the module had before the split (attributes still read by their old path)
+           "DECORRELATE", "DETERMINED_RESIDUAL", "EXTRAPOLATION_WARN", "MAX_COMBINATION_DIM", "GROWTH_CAP", "PASS_EXPONENT",
+           "REFERENCE_INPUTS", "REFERENCE_N", "REFERENCE_PAIRS_PER_INPUT", "WIDTH_CLIP", "WIDTH_EXPONENT"]
