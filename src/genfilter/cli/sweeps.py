@@ -89,16 +89,22 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def _sweep_options(p, *, seeds: str, filters: str, workers: int, out: str) -> None:
+    """The options sweep and reproduce share: seeds, a subset of filters, device, threads, workers, output."""
+    _seeds_args(p, seeds)
+    p.add_argument("--filters", default=None, help=f"comma-separated subset of {filters}")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
+    p.add_argument("--workers", type=_at_least(1, "workers"), default=workers, help="parallel runs (processes)")
+    p.add_argument("--out", default=None, help=f"output folder (default {out})")
+
+
 def add_sweep(sub) -> None:
     p = sub.add_parser("sweep", help="one of the paper's sweeps (dim, particles, budget, l63-particles) or a TOML file")
     p.add_argument("name")
     p.add_argument("--profile", default="quick", help="quick (a laptop) or paper (the paper's sizes)")
-    _seeds_args(p, "the profile's count")
-    p.add_argument("--filters", default=None, help="comma-separated subset of the sweep's filters")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
-    p.add_argument("--workers", type=_at_least(1, "workers"), default=1, help="parallel runs (processes)")
-    p.add_argument("--out", default=None, help="output folder (default results/sweeps/NAME-PROFILE)")
+    _sweep_options(p, seeds="the profile's count", filters="the sweep's filters", workers=1,
+                   out="results/sweeps/NAME-PROFILE")
     _preset_arg(p)
     _executor(p)
     p.set_defaults(func=cmd_sweep)
@@ -111,12 +117,8 @@ def add_reproduce(sub) -> None:
     p.add_argument("--calibrate", default=None, metavar="DIR",
                    help="with --dry-run: correct the cost model with the run records stored in DIR")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
-    _seeds_args(p, "each sweep's count in the profile")
-    p.add_argument("--filters", default=None, help="comma-separated subset of filters")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=_at_least(1, "threads"), default=None)
-    p.add_argument("--workers", type=_at_least(1, "workers"), default=2, help="parallel runs (processes)")
-    p.add_argument("--out", default=None, help="output folder (default results/reproduce-PROFILE)")
+    _sweep_options(p, seeds="each sweep's count in the profile", filters="filters", workers=2,
+                   out="results/reproduce-PROFILE")
     _executor(p)
     p.set_defaults(func=cmd_reproduce)
 
