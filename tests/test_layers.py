@@ -18,7 +18,7 @@ RANK = {
     "reference": 3, "metrics": 3,
     "plots": 4, "cycle": 4,       # cycle: the forecast-analysis cycle and its scoring (run, assimilate)
     "experiment": 5,
-    "cli": 7,                     # the package: common, runs, bench, sweeps, tune, console
+    "cli": 7,                     # the package: common, runs, bench, benchmark, sweeps, tune, console
 }
 APART = {frozenset({"models", "filters"})}
 FRONT_END_ONLY = {"matplotlib": {"plots", "experiment", "cli"}, "rich": {"cli"}}

@@ -39,7 +39,7 @@ def test_quadratic_rejects_odd_or_bad_dimension(dim):
 
 def test_unknown_model_and_parameter():
     with pytest.raises(ValueError, match="unknown model"):
-        gf.models.make("lorenz96")
+        gf.models.make("lorenz97")
     with pytest.raises(ValueError, match="lorenz63"):
         gf.models.make("lorenz63", dim=4)
 

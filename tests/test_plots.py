@@ -9,6 +9,7 @@ import pytest
 from matplotlib.colors import to_hex
 from matplotlib.image import imread
 
+import genfilter as gf
 from genfilter import plots
 from genfilter.cycle import RunResult
 from genfilter.reference import Reference
@@ -50,11 +51,11 @@ def _gid(ax, gid):
     return [a for a in ax.get_children() if a.get_gid() == gid]
 
 
-def test_palette_has_the_eight_filters_in_distinct_colours():
+def test_palette_has_every_registered_filter_in_distinct_colours():
     """One colour per filter (catches a missing name, or two filters sharing a colour)."""
-    names = ["enkf", "sir", "otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf"]
-    assert list(plots.PALETTE) == names
-    assert len(set(plots.PALETTE.values())) == 8
+    names = ["enkf", "sir", "etkf", "letkf", "otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf"]
+    assert list(plots.PALETTE) == names and sorted(names) == sorted(gf.filters.available())
+    assert len(set(plots.PALETTE.values())) == len(names)
     assert plots.filter_color("otf") == plots.PALETTE["otf"]
     assert plots.filter_color("my-filter") == plots.filter_color("my-filter")   # stable for unknown names
 

@@ -20,7 +20,7 @@ import numpy as np
 from ._validate import check_array, check_int, first_partial_row
 from .errors import DivergenceError
 from .filters.base import Filter
-from .metrics import aa_sw2, analysis_crossings, mode_weight_error, rmse, spread
+from .metrics import aa_sw2, analysis_crossings, mode_weight_error, spread, time_average
 from .models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
                            model_output)
 
@@ -53,7 +53,10 @@ class AssimilationResult:
     ``std`` (T+1, n) the ensemble mean and per-coordinate spread; ``forecasts`` (T, N, n) on request;
     ``assimilated`` (T,) False where the observation row was missing (NaN: forecast only);
     ``seconds`` (T,) wall seconds of each analysis (NaN where none); ``info`` the filter's
-    diagnostics per step; ``rmse`` (T,) of the mean against ``truth`` when one was given.
+    diagnostics per step; ``spread`` and ``spread_forecast`` (T,) the root mean ensemble variance
+    of each analysis and forecast; ``rmse`` and ``rmse_forecast`` (T,) of the analysis and forecast
+    means against ``truth`` when one was given; ``weights`` the last ensemble's weights (a particle
+    filter that has not resampled) or None. :meth:`statistics` gives their time averages.
     """
 
     observations: np.ndarray
@@ -66,6 +69,10 @@ class AssimilationResult:
     forecasts: np.ndarray | None = None
     info: list = field(default_factory=list)
     rmse: np.ndarray | None = None
+    rmse_forecast: np.ndarray | None = None
+    spread: np.ndarray | None = None
+    spread_forecast: np.ndarray | None = None
+    weights: np.ndarray | None = None
     filter: str = ""
     model: str = ""
     reference: Any = None
@@ -74,6 +81,14 @@ class AssimilationResult:
     @property
     def n_steps(self) -> int:
         return len(self.observations)
+
+    def statistics(self, burn_in: int = 0) -> dict[str, dict]:
+        """Time averages after ``burn_in`` steps (:func:`genfilter.metrics.time_average`, with an
+        autocorrelation-corrected 95 % interval) of ``rmse.a``, ``rmse.f``, ``spread.a``, ``spread.f``
+        (the RMSEs where a truth was given), as the data-assimilation literature reports them."""
+        series = {"rmse.a": self.rmse, "rmse.f": self.rmse_forecast, "spread.a": self.spread,
+                  "spread.f": self.spread_forecast}
+        return {k: time_average(v, burn_in).as_dict() for k, v in series.items() if v is not None}
 
 
 def _observation_rows(observations, dim_y: int) -> tuple[np.ndarray, np.ndarray]:
@@ -96,27 +111,43 @@ def _observation_rows(observations, dim_y: int) -> tuple[np.ndarray, np.ndarray]
     return obs, ~nan.all(axis=1)
 
 
+def _moments(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and per-coordinate std of an ensemble, weighted where the filter carries weights."""
+    if w is None:
+        return x.mean(0), x.std(0, ddof=1)
+    mean = w @ x
+    var = w @ (x - mean) ** 2 / max(1.0 - float(w @ w), 1e-12)
+    return mean, np.sqrt(var)
+
+
 def _cycle(model, flt, obs, present, x, rng, *, keep: str, keep_forecasts: bool, truth=None,
            restart: Callable[[int], np.ndarray] | None = None,
            after_step: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
            progress: Callable[[int, int], None] | None = None) -> AssimilationResult:
-    """The forecast-analysis cycle shared by :func:`assimilate` and :func:`run`;
-    ``after_step(t, analysis, forecast)`` sees each step's two ensembles."""
+    """The forecast-analysis cycle shared by :func:`assimilate` and :func:`run`.
+
+    Each step: forecast, the filter's inflation (before the forecast's observations are
+    simulated, so the pairs stay draws of one joint law), simulated observations, analysis.
+    ``after_step(t, analysis, forecast)`` sees each step's two ensembles.
+    """
     T, (N, n) = len(obs), x.shape
     ll = checked_log_likelihood(model) if model.has_likelihood else None
     particles = np.empty((T + 1, N, n)) if keep == "all" else None
     forecasts = np.empty((T, N, n)) if keep_forecasts else None
     mean, std = np.empty((T + 1, n)), np.empty((T + 1, n))
-    sec, rm, infos = np.full(T, np.nan), np.full(T, np.nan), []
+    sec, infos = np.full(T, np.nan), []
+    rm, rm_f, sp, sp_f = (np.full(T, np.nan) for _ in range(4))
     if particles is not None:
         particles[0] = x
-    mean[0], std[0] = x.mean(0), x.std(0, ddof=1)
+    mean[0], std[0] = _moments(x, flt.weights)
     for t in range(T):
         if restart is not None and t > 0:
             x = restart(t)
-        x = xf = _transition(model, x, rng, t + 1)
+        x = _transition(model, x, rng, t + 1)
+        x = xf = flt.inflate(x)
         if forecasts is not None:
             forecasts[t] = x
+        mean_f, std_f = _moments(x, flt.weights)
         if present[t]:
             y = _observe(model, x, rng, t + 1)
             t0 = time.perf_counter()
@@ -127,16 +158,21 @@ def _cycle(model, flt, obs, present, x, rng, *, keep: str, keep_forecasts: bool,
             infos.append({"missing": True})
         if particles is not None:
             particles[t + 1] = x
-        mean[t + 1], std[t + 1] = x.mean(0), x.std(0, ddof=1)
+        mean[t + 1], std[t + 1] = _moments(x, flt.weights)
+        sp[t], sp_f[t] = np.sqrt(np.mean(std[t + 1] ** 2)), np.sqrt(np.mean(std_f**2))
         if truth is not None:
-            rm[t] = rmse(x, truth[t + 1])
+            rm[t] = np.sqrt(np.mean((mean[t + 1] - truth[t + 1]) ** 2))
+            rm_f[t] = np.sqrt(np.mean((mean_f - truth[t + 1]) ** 2))
         if after_step is not None:
             after_step(t, x, xf)
         if progress:
             progress(t + 1, T)
+    scored = truth is not None
     return AssimilationResult(observations=obs, mean=mean, std=std, seconds=sec, assimilated=present.copy(),
                               last=x, particles=particles, forecasts=forecasts, info=infos,
-                              rmse=rm if truth is not None else None, filter=flt.name, model=model.name)
+                              rmse=rm if scored else None, rmse_forecast=rm_f if scored else None,
+                              spread=sp, spread_forecast=sp_f, weights=flt.weights,
+                              filter=flt.name, model=model.name)
 
 
 def _plain(info: dict) -> dict:
@@ -162,6 +198,7 @@ def _check_common(model, flt, n_particles, seed) -> tuple[int, int]:
     if flt.requires_likelihood and not model.has_likelihood:
         raise ValueError(f"filter {flt.name!r} needs a model with log_likelihood; {model.name!r} has none")
     flt.configure(model.dim_x, model.dim_y, n_particles)   # size-following settings, before any step
+    flt.declare(model.structure())                          # h and R, positions: where the model declares them
     return n_particles, seed
 
 
@@ -210,7 +247,7 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
 
     def score(t, xa, _xf):
         if ref is not None:
-            err[t] = aa_sw2(xa, ref.quantiles[t])
+            err[t] = aa_sw2(xa, ref.quantiles[t], x_weights=flt.weights)
 
     res = _cycle(model, flt, obs, present, x, rng, keep=keep, keep_forecasts=forecasts, truth=truth,
                  after_step=score, progress=progress)
@@ -333,11 +370,12 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     weights_err = np.full(n_steps, np.nan) if coords and scored else None
 
     def score(t, xa, xf):
-        sp[t] = spread(xa)
+        w = flt.weights
+        sp[t] = spread(xa, w)
         if crossings is not None:
             crossings[t] = analysis_crossings(xf, xa, coords)
         if scored:
-            err[t] = aa_sw2(xa, reference.quantiles[t])
+            err[t] = aa_sw2(xa, reference.quantiles[t], x_weights=w)
             if weights_err is not None:
                 weights_err[t] = mode_weight_error(xa, reference.quantiles[t], coords)
             scale = float(np.mean(np.sqrt(np.maximum(np.diagonal(reference.covs[t]), 0.0))))
@@ -347,7 +385,7 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                     f"posterior's spread ({scale:.3g}): the filter diverged (bound: divergence = {bound:g})")
             flo[t] = aa_sw2(reference.draw(t, n_particles, rngs["floor"]), reference.quantiles[t])
             ref_draws = reference.draw(t, PAPER_REFERENCE_DRAWS, paper_rng)
-            perr[t] = aa_sw2(xa, ref_draws)
+            perr[t] = aa_sw2(xa, ref_draws, x_weights=w)
             pflo[t] = aa_sw2(reference.draw(t, n_particles, paper_rng), ref_draws)
 
     def from_reference(t):

@@ -5,12 +5,14 @@ The sampling floor is aa-SW2 between N reference draws and the reference (comput
 :func:`genfilter.run` with :meth:`genfilter.reference.Reference.draw`)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ._validate import as_rows, check_array
 
 __all__ = ["aa_sw2", "w2_per_coordinate", "rmse", "spread", "mode_switching", "path_crossings", "analysis_crossings",
-           "truth_switching", "mode_weight_error", "mode_weight_noise"]
+           "truth_switching", "mode_weight_error", "mode_weight_noise", "TimeAverage", "time_average"]
 
 
 def _as_2d(a, what):
@@ -41,21 +43,27 @@ def w2_per_coordinate(x, ref, ref_weights=None, x_weights=None) -> np.ndarray:
     return np.sqrt(np.maximum(np.asarray(w2sq, dtype=np.float64), 0.0))
 
 
-def aa_sw2(x, ref, ref_weights=None) -> float:
-    """Axis-aligned sliced W2: the mean over coordinates of the exact 1-D W2 (paper ``eq:aasw2``)."""
-    return float(np.mean(w2_per_coordinate(x, ref, ref_weights)))
+def aa_sw2(x, ref, ref_weights=None, x_weights=None) -> float:
+    """Axis-aligned sliced W2: the mean over coordinates of the exact 1-D W2 (paper ``eq:aasw2``);
+    either ensemble may be weighted (a particle filter that has not resampled)."""
+    return float(np.mean(w2_per_coordinate(x, ref, ref_weights, x_weights)))
 
 
-def rmse(x, truth) -> float:
-    """Root-mean-square error of the ensemble mean against the true state."""
+def rmse(x, truth, weights=None) -> float:
+    """Root-mean-square error of the (weighted) ensemble mean against the true state."""
     x = _as_2d(x, "x")
-    return float(np.sqrt(np.mean((x.mean(axis=0) - np.asarray(truth, dtype=float)) ** 2)))
+    mean = x.mean(axis=0) if weights is None else np.asarray(weights, dtype=float) @ x
+    return float(np.sqrt(np.mean((mean - np.asarray(truth, dtype=float)) ** 2)))
 
 
-def spread(x) -> float:
-    """Root of the mean ensemble variance over coordinates."""
+def spread(x, weights=None) -> float:
+    """Root of the mean ensemble variance over coordinates (weighted: the weighted variance)."""
     x = _as_2d(x, "x")
-    return float(np.sqrt(np.mean(x.var(axis=0, ddof=1))))
+    if weights is None:
+        return float(np.sqrt(np.mean(x.var(axis=0, ddof=1))))
+    w = np.asarray(weights, dtype=float)
+    dev = x - w @ x
+    return float(np.sqrt(np.mean(w @ dev**2) / max(1.0 - float(w @ w), 1e-12)))
 
 
 # -- trajectory regularity ------------------------------------------------------------------------------
@@ -190,3 +198,56 @@ def truth_switching(truth, coords) -> np.ndarray:
     ks = _coords(coords, x.shape[1], "truth_switching")
     side = x[:, ks] < 0
     return np.mean(side[1:] != side[:-1], axis=1)
+
+
+# -- long-run statistics, as the data-assimilation literature reports them ------------------------------
+@dataclass(frozen=True)
+class TimeAverage:
+    """The time average of a per-step series after a burn-in, with a confidence interval that
+    accounts for the series' autocorrelation.
+
+    ``ci`` is the half-width of the ``level`` interval; ``n_eff`` the effective number of
+    independent values, ``n (1 - rho) / (1 + rho)`` for the lag-1 autocorrelation ``rho``
+    (an AR(1) model of the series, the correction DAPPER's averages make too).
+    """
+
+    mean: float
+    ci: float
+    n: int
+    n_eff: float
+    autocorr: float
+    level: float = 0.95
+
+    def as_dict(self) -> dict:
+        return {"mean": self.mean, "ci": self.ci, "n": self.n, "n_eff": self.n_eff, "autocorr": self.autocorr,
+                "level": self.level}
+
+    def __str__(self) -> str:
+        return f"{self.mean:.4g} ± {self.ci:.2g}"
+
+
+def time_average(series, burn_in: int = 0, level: float = 0.95) -> TimeAverage:
+    """:class:`TimeAverage` of ``series[burn_in:]`` (NaN entries, e.g. steps without data, are dropped).
+
+    Raises
+    ------
+    ValueError
+        Fewer than two values after the burn-in, or a level outside (0, 1).
+    """
+    from scipy import stats
+
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    v = np.asarray(series, dtype=np.float64).reshape(-1)[int(burn_in):]
+    v = v[np.isfinite(v)]
+    n = len(v)
+    if n < 2:
+        raise ValueError(f"a time average needs at least two values after the burn-in of {burn_in}, got {n}")
+    mean, dev = float(v.mean()), v - v.mean()
+    var = float(dev @ dev) / n
+    rho = float(dev[:-1] @ dev[1:]) / (n * var) if var > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.999)
+    n_eff = max(1.0, n * (1.0 - rho) / (1.0 + rho))
+    s = float(np.std(v, ddof=1))
+    half = float(stats.t.ppf(0.5 + level / 2.0, max(n_eff - 1.0, 1.0)) * s / np.sqrt(n_eff))
+    return TimeAverage(mean=mean, ci=half, n=n, n_eff=n_eff, autocorr=rho, level=level)

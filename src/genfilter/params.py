@@ -95,7 +95,9 @@ class Params:
                 raise bad
             value = int(value)
         elif isinstance(default, float):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            infinite_ok = md.get("hi") == math.inf and value == math.inf     # e.g. an unbounded radius
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not (math.isfinite(value) or infinite_ok):
                 raise bad
             value = float(value)
         lo, hi = md.get("lo"), md.get("hi")

@@ -31,13 +31,16 @@ if TYPE_CHECKING:
     from .models.base import StateSpaceModel
 
 __all__ = ["PALETTE", "filter_color", "density_over_time", "lorenz_density", "sweep_figure", "switching_figure",
-           "error_over_time", "records_error_over_time", "records_error_plot", "density_figure"]
+           "error_over_time", "records_error_over_time", "records_error_plot", "density_figure",
+           "benchmark_figure"]
 
 # one colour per filter in every figure (colour-blind-friendly Tableau/Okabe-Ito mix); the order is
 # the legend order
 PALETTE: dict[str, str] = {
     "enkf": "#7f7f7f",
     "sir": "#8c564b",
+    "etkf": "#393b79",
+    "letkf": "#bcbd22",
     "otf": "#d62728",
     "krf": "#ff7f0e",
     "fmf": "#1f77b4",
@@ -160,7 +163,7 @@ def density_over_time(results: Mapping[str, "RunResult"], path: str | Path, *,
             ax = axes[r, c]
             ax.imshow(dens[name], origin="lower", aspect="auto", cmap="magma", vmin=0, vmax=vmax,
                       extent=(times[0] - 0.5, times[-1] + 0.5, edges[0], edges[-1]), interpolation="nearest")
-            if ref_vals is not None and name != "reference" and dens["reference"].max() > 0:
+            if ref_vals is not None and name != "reference" and dens["reference"].max() > 0 and len(times) > 1:
                 ax.contour(times, 0.5 * (edges[1:] + edges[:-1]), dens["reference"], levels=[0.25 * vmax],
                            colors="cyan", linewidths=0.6)
             ax.plot(times, first.truth[1:T + 1, k], "w--", lw=1.0, gid="truth")
@@ -609,3 +612,42 @@ def density_figure(res, series: "ObservationSeries", path, *, model: "StateSpace
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return (path, fig) if return_figure else path
+
+
+def benchmark_figure(records: Sequence[dict], path: str | Path, *, title: str, burn_in: int,
+                     climatology: float | None = None, published: Mapping[tuple[str, int], float] | None = None,
+                     window: int = 20, return_figure: bool = False):
+    """Analysis RMSE per cycle of long runs (one line per filter and N: the mean over seeds, smoothed
+    over ``window`` cycles), the burn-in shaded, the climatological RMSE dotted and each published
+    time average as a short dashed mark at the right edge (log scale)."""
+    groups: dict[tuple[str, int], list[np.ndarray]] = {}
+    for r in records:
+        if r.get("status") == "ok" and r.get("rmse"):
+            groups.setdefault((r["filter"], int(r["n_particles"])), []).append(np.asarray(r["rmse"], dtype=float))
+    fig = _figure(figsize=(7.2, 3.8))
+    ax = fig.subplots()
+    end = 0
+    for (name, n), series in sorted(groups.items(), key=lambda kv: (_ordered([k[0] for k in groups]).index(kv[0][0]),
+                                                                     kv[0][1])):
+        length = min(len(s) for s in series)
+        mean = np.mean([s[:length] for s in series], axis=0)
+        k = max(1, min(window, length // 5))
+        smooth = np.convolve(mean, np.ones(k) / k, mode="valid")
+        cycles = np.arange(1, length + 1)[k - 1:]
+        color = filter_color(name)
+        ax.plot(cycles, smooth, lw=1.2, color=color, label=f"{name}, N = {n}", gid=f"filter:{name}:{n}")
+        end = max(end, length)
+        if published and (name, n) in published:
+            ax.plot([0.93 * length, length], [published[(name, n)]] * 2, ls="--", lw=2.0, color=color,
+                    gid=f"published:{name}:{n}")
+    if climatology:
+        ax.axhline(climatology, color="k", ls=":", lw=1.0, label="climatology", gid="climatology")
+    if burn_in > 0:
+        ax.axvspan(0, burn_in, color="0.9", zorder=0, label="burn-in")
+    ax.set_yscale("log")
+    ax.set_xlim(0, max(end, 1))
+    ax.set_xlabel("observation cycle")
+    ax.set_ylabel(f"analysis RMSE ({window}-cycle mean)")
+    ax.set_title(textwrap.shorten(title, 90) + "\n(dashes at the right: published time averages)", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path, return_figure)

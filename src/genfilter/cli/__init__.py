@@ -1,4 +1,4 @@
-"""The ``genfilter`` command: run, compare, bench, sweep, reproduce, tune, presets, assimilate, plot.
+"""The ``genfilter`` command: run, compare, bench, sweep, reproduce, benchmark, tune, presets, assimilate, plot.
 
 The CLI only parses, validates and prints: every run goes through the one driver
 (:mod:`genfilter.experiment.driver`), which writes each record the moment its run ends. Every
@@ -6,8 +6,9 @@ bad input is one line on stderr and exit status 2, before any expensive work (re
 training); a run that fails is a stored record and exit status 1.
 
 One module per command group: :mod:`.runs` (run, compare, assimilate), :mod:`.bench`,
-:mod:`.sweeps` (sweep, reproduce, plot), :mod:`.tune` (tune, presets); :mod:`.common` holds what
-they share and :mod:`.console` the terminal output (progress bars, tables).
+:mod:`.sweeps` (sweep, reproduce, plot), :mod:`.benchmark` (the standard configurations),
+:mod:`.tune` (tune, presets); :mod:`.common` holds what they share and :mod:`.console` the
+terminal output (progress bars, tables).
 """
 from __future__ import annotations
 
@@ -24,12 +25,12 @@ __all__ = ["main", "build_parser"]
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``genfilter`` argument parser, every command with its options (the CLI reference is made from it)."""
-    from . import bench, runs, sweeps, tune
+    from . import bench, benchmark, runs, sweeps, tune
 
     ap = _Parser(prog="genfilter", description="Simulation-based filtering with generative models")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (runs.add_run, runs.add_compare, bench.add_bench, sweeps.add_sweep, sweeps.add_reproduce,
-                tune.add_tune, tune.add_presets, sweeps.add_plot, runs.add_assimilate):
+                benchmark.add_benchmark, tune.add_tune, tune.add_presets, sweeps.add_plot, runs.add_assimilate):
         add(sub)
     return ap
 

@@ -183,12 +183,38 @@ def _with_preset(specs: list, preset: str | None) -> list:
     return [dataclasses.replace(s, preset=of[s.filter]) if of[s.filter] else s for s in specs]
 
 
+def _runnable(specs: list, args) -> list:
+    """With ``--filters all``, ``specs`` less those whose filter cannot run on their model (the
+    square-root filters need declared Gaussian observations): one line names what was left out.
+    A filter named explicitly is kept, and the driver refuses it with the reason."""
+    from .. import filters as gff
+    from .console import warn
+
+    chosen = getattr(args, "filters", None)
+    if not isinstance(chosen, str) or chosen.strip() != "all":
+        return specs
+    keep, dropped, memo = [], {}, {}
+    for spec in specs:
+        mkey = (spec.model, repr(sorted(spec.model_params.items())))
+        if mkey not in memo:
+            memo[mkey] = spec.build()[0].structure()
+        why = gff.get_class(spec.filter).cannot_run(memo[mkey])
+        if why:
+            dropped.setdefault(spec.filter, (spec.model, why))
+        else:
+            keep.append(spec)
+    for name, (model, why) in dropped.items():
+        warn(f"--filters all: left out {name!r}, which {why} ({model!r} does not)")
+    return keep
+
+
 def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
     from .console import DriverProgress, progress_bar, warn
     from .._torch import set_threads
     from ..experiment.driver import prepare, run_specs
     from ..experiment.store import ResultStore
 
+    specs = _runnable(specs, args)
     set_threads(args.threads)
     prepare(specs)  # every spec resolved (bad --set, --device, sizes) before the reference is computed
     store = ResultStore(out) if out is not None else None

@@ -56,7 +56,11 @@ def prepare(specs: Sequence[RunSpec]) -> list[_Planned]:
             raise ValueError(f"expected RunSpec objects, got {type(spec).__name__}")
         model, flt = spec.build()
         n_steps = spec.n_steps if spec.n_steps is not None else model.n_steps
-        check_memory(model, spec.n_particles, n_steps, False, refmod.resolved_size(model, spec.reference_size))
+        if not spec.long_run:   # a long run keeps moments only and needs no reference
+            check_memory(model, spec.n_particles, n_steps, False, refmod.resolved_size(model, spec.reference_size))
+        why = flt.cannot_run(model.structure())
+        if why:
+            raise ValueError(f"filter {flt.name!r} cannot run on model {model.name!r}: it {why}")
         out.append(_Planned(spec, config_hash(spec.config(model, flt)), spec.reference_group(model), model))
     return out
 
@@ -66,6 +70,8 @@ def _reference(plan: _Planned, memo: dict, emit: Callable):
     from .. import reference as refmod
     from ..cycle import check_memory, simulate_observations
 
+    if plan.spec.long_run:
+        return None
     if plan.group not in memo:
         spec, model = plan.spec, plan.model
         n_steps = spec.n_steps if spec.n_steps is not None else model.n_steps

@@ -37,6 +37,9 @@ class RunSpec:
     prior: str = "filter"
     tag: str = ""                 # free label, e.g. the sweep it belongs to (not hashed)
     save_particles: bool = False  # also store the ensembles beside the record, for figures (not hashed)
+    # a long run scored against the truth alone (time-averaged RMSE and spread after ``burn_in``
+    # cycles, no reference posterior), as the data-assimilation benchmarks report; None: a scored run
+    burn_in: int | None = None
 
     def __post_init__(self) -> None:
         check_int(self.n_particles, "n_particles (-N)", lo=2)
@@ -45,6 +48,15 @@ class RunSpec:
             check_int(self.n_steps, "n_steps (--steps)", lo=1)
         if self.prior not in ("filter", "reference"):
             raise ValueError(f"prior must be 'filter' or 'reference', got {self.prior!r}")
+        if self.burn_in is not None:
+            check_int(self.burn_in, "burn_in", lo=0)
+            if self.prior != "filter":
+                raise ValueError("a long run (burn_in) has no reference to draw a prior from")
+
+    @property
+    def long_run(self) -> bool:
+        """True for a run scored against the truth alone (no reference posterior)."""
+        return self.burn_in is not None
 
     def build(self):
         """The model and the filter this spec describes (cheap: no training, no reference)."""
@@ -64,11 +76,16 @@ class RunSpec:
 
         if model is None or flt is None:
             model, flt = self.build()
-        return {"model": model.config(), "filter": flt.name, "params": flt.params.keyed(),
-                "n_particles": int(self.n_particles),
-                "n_steps": int(self.n_steps if self.n_steps is not None else model.n_steps),
-                "seed": int(self.seed), "prior": self.prior,
-                "reference": {"method": refmod.method_for(model), "size": refmod.resolved_size(model, self.reference_size)}}
+        out = {"model": model.config(), "filter": flt.name, "params": flt.params.keyed(),
+               "n_particles": int(self.n_particles),
+               "n_steps": int(self.n_steps if self.n_steps is not None else model.n_steps),
+               "seed": int(self.seed), "prior": self.prior}
+        if self.long_run:
+            out.update(reference=None, burn_in=int(self.burn_in))
+        else:
+            out["reference"] = {"method": refmod.method_for(model),
+                                "size": refmod.resolved_size(model, self.reference_size)}
+        return out
 
     def key(self) -> str:
         return config_hash(self.config())
@@ -82,6 +99,8 @@ class RunSpec:
         if model is None:
             model = self.build()[0]
         n_steps = self.n_steps if self.n_steps is not None else model.n_steps
+        if self.long_run:
+            return (json.dumps(model.config(), sort_keys=True, default=str), "truth only", self.seed, n_steps)
         return (json.dumps(model.config(), sort_keys=True, default=str), refmod.fingerprint(model), self.seed,
                 n_steps, refmod.resolved_size(model, self.reference_size))
 
@@ -117,6 +136,10 @@ def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, re
         model, flt = spec.build()
         config = spec.config(model, flt)
         head.update(config=config, hash=config_hash(config))
+        if spec.long_run:
+            rec = {**head, "status": "ok", **_long_run(spec, model, flt, progress),
+                   "wall_seconds": time.perf_counter() - t0}
+            return rec
         res = run(model, flt, n_particles=spec.n_particles, n_steps=spec.n_steps, seed=spec.seed,
                      reference=reference, reference_size=spec.reference_size, keep_particles=True,
                      prior=spec.prior, progress=progress)
@@ -153,3 +176,31 @@ def _trajectory_figures(rec: dict, res, model) -> None:
     rec["switching_steps"], rec["crossings_steps"] = sw.tolist(), np.asarray(cr).tolist()
     rec["summary"].update(switching=float(np.mean(sw)), crossings=float(np.mean(cr)),
                           truth_switching=float(np.mean(tr)))
+
+
+def _long_run(spec: RunSpec, model, flt, progress) -> dict[str, Any]:
+    """A long run scored against its truth: per-cycle RMSE and spread of the analysis and forecast,
+    their time averages after the burn-in (autocorrelation-corrected intervals), seconds per cycle.
+    Only moments are kept, so 10^4 cycles hold no ensemble history."""
+    import numpy as np
+
+    from ..cycle import assimilate, simulate_observations
+
+    n_steps = spec.n_steps if spec.n_steps is not None else model.n_steps
+    if spec.burn_in >= n_steps - 1:
+        raise ValueError(f"burn_in = {spec.burn_in} cycles leaves fewer than two of the {n_steps} cycles to average")
+    truth, obs = simulate_observations(model, n_steps, spec.seed)
+    res = assimilate(model, flt, obs, n_particles=spec.n_particles, seed=spec.seed, keep="moments", truth=truth,
+                     progress=progress)
+    stats = res.statistics(spec.burn_in)
+    sec = res.seconds
+    summary = {k.replace(".", "_"): v["mean"] for k, v in stats.items()}
+    summary.update({f"{k.replace('.', '_')}_ci": v["ci"] for k, v in stats.items()},
+                   rmse_a_n_eff=stats["rmse.a"]["n_eff"], spinup_seconds=float(sec[0]),
+                   online_seconds=float(np.nanmean(sec[1:])) if len(sec) > 1 else float("nan"),
+                   seconds_per_cycle=float(np.nanmean(sec)))
+    return {"filter": flt.name, "model": model.name, "n_particles": spec.n_particles, "seed": spec.seed,
+            "n_steps": n_steps, "burn_in": spec.burn_in, "summary": summary, "statistics": stats,
+            "rmse": res.rmse.tolist(), "rmse_forecast": res.rmse_forecast.tolist(), "spread": res.spread.tolist(),
+            "spread_forecast": res.spread_forecast.tolist(), "seconds": sec.tolist(),
+            "info": {"filter": repr(flt), "model": model.config(), "device": getattr(flt, "device", "cpu")}}

@@ -19,6 +19,8 @@ __all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "Ext
 
 _REGISTRY: dict[str, Any] = {
     "enkf": "enkf:EnKF",
+    "etkf": "etkf:ETKF",
+    "letkf": "etkf:LETKF",
     "sir": "sir:SIR",
     "otf": "otf:OTF",
     "krf": "krf:KRF",

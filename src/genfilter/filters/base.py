@@ -18,6 +18,7 @@ from .._torch import resolve_device
 from .._validate import check_array
 from ..errors import DivergenceError, NonFiniteError
 from ..params import Params, param
+from ..structure import Structure
 
 __all__ = ["Filter", "FilterParams", "NonFiniteError", "DivergenceError", "resolve_device", "divergence_check"]
 
@@ -33,6 +34,12 @@ class FilterParams(Params):
                               doc="DivergenceError when an analysis particle lies beyond the forecast range by "
                                   "more than this many forecast std (per coordinate), or, in a scored run, the "
                                   "aa-SW2 exceeds this many reference posterior std (0 = off)")
+    inflation: float = param(1.0, lo=1.0, hi=10.0, keyless_default=True,
+                             doc="multiplicative inflation of the forecast anomalies, applied in the cycle before "
+                                 "the forecast's observations are simulated (1 = none)")
+    additive_inflation: float = param(0.0, lo=0.0, hi=1e6, keyless_default=True,
+                                      doc="std of Gaussian noise added to every forecast coordinate in the cycle, "
+                                          "after the multiplicative inflation (0 = none)")
 
 
 def divergence_check(x_forecast: np.ndarray, x_analysis: np.ndarray, factor: float, where: str) -> None:
@@ -82,6 +89,7 @@ class Filter(abc.ABC):
         self.params = self.Params.from_overrides(overrides, base=params)
         self.device = resolve_device(device)
         self.seed = int(seed)
+        self.structure = Structure()
         self.reset()
 
     # -- public ---------------------------------------------------------------------------------
@@ -122,6 +130,46 @@ class Filter(abc.ABC):
             divergence_check(x, out, getattr(self.params, "divergence", DEFAULT_DIVERGENCE),
                              f"{self.where()}, analysis step {self.step}")
         return out
+
+    def inflate(self, x_forecast: np.ndarray) -> np.ndarray:
+        """The forecast with this filter's inflation applied: anomalies scaled by ``inflation``, then
+        ``additive_inflation`` noise (from the filter's own random stream).
+
+        The cycle calls it before the forecast's observations are simulated, so each pair
+        ``(x_i, y_i)`` stays a draw of the joint law of the inflated forecast.
+        """
+        rho = getattr(self.params, "inflation", 1.0)
+        add = getattr(self.params, "additive_inflation", 0.0)
+        if rho == 1.0 and add == 0.0:
+            return x_forecast
+        x = np.asarray(x_forecast, dtype=np.float64)
+        if rho != 1.0:
+            mean = self._mean(x)
+            x = mean + rho * (x - mean)
+        if add > 0.0:
+            x = x + add * self.rng.standard_normal(x.shape)
+        return x
+
+    def _mean(self, x: np.ndarray) -> np.ndarray:
+        w = self.weights
+        return x.mean(axis=0) if w is None else w @ x
+
+    @property
+    def weights(self) -> np.ndarray | None:
+        """Normalised weights (N,) of the particles this filter returned last, or None where they are
+        equally weighted (every filter but a particle filter that has not resampled)."""
+        return None
+
+    @classmethod
+    def cannot_run(cls, structure: Structure) -> str | None:
+        """Why this filter cannot run on a model that declares ``structure``, or None where it can.
+        Every filter runs from simulated observations alone; the square-root filters need more."""
+        return None
+
+    def declare(self, structure: Structure | None) -> None:
+        """Tell the filter what the model declares (``h`` and ``R``, positions): the cycle calls it
+        before the first step. Filters that cannot use a declaration ignore it."""
+        self.structure = structure if structure is not None else Structure()
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
         """Resolve settings that follow the problem's size (state dimension, observation dimension,

@@ -7,19 +7,23 @@ from __future__ import annotations
 
 from typing import Callable
 
+from .gaussian import AdditiveGaussianObservation
 from .base import FunctionModel, StateSpaceModel, from_functions, standard_normal
 from .linear_gaussian import LinearGaussian
 from .lorenz63 import Lorenz63, lorenz63, lorenz63_euler
+from .lorenz96 import Lorenz96
 from .quadratic import Quadratic
 
 __all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "make", "register",
-           "available", "check_params", "Quadratic", "Lorenz63", "LinearGaussian"]
+           "available", "check_params", "Quadratic", "Lorenz63", "Lorenz96", "LinearGaussian",
+           "AdditiveGaussianObservation"]
 
 _REGISTRY: dict[str, Callable[..., StateSpaceModel]] = {
     "quadratic": Quadratic,
     "lorenz63": lorenz63,
     "lorenz63-euler": lorenz63_euler,
     "linear-gaussian": LinearGaussian,
+    "lorenz96": Lorenz96,
 }
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from .._validate import check_array, check_int
 from ..errors import ModelOutputError
+from ..structure import Structure, as_covariance
 
 __all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_normal", "model_output",
            "checked_transition", "checked_observe", "checked_log_likelihood"]
@@ -80,6 +81,11 @@ class StateSpaceModel:
     def config(self) -> dict:
         """Parameters identifying this model (used to key caches and run records)."""
         return {"name": self.name, "dim_x": self.dim_x, "dim_y": self.dim_y}
+
+    def structure(self) -> Structure:
+        """What this model declares to the filters (:class:`genfilter.structure.Structure`): by default
+        nothing, so filters work from simulated observations alone."""
+        return Structure()
 
     def block_models(self) -> list[tuple[np.ndarray, np.ndarray, "StateSpaceModel"]] | None:
         """Independent blocks ``(state_idx, obs_idx, submodel)`` if the model factorises, else None."""
@@ -174,17 +180,49 @@ class FunctionModel(StateSpaceModel):
     """A model built from plain vectorised functions (see :func:`from_functions`)."""
 
     def __init__(self, *, dim_x: int, dim_y: int, sample_initial: Callable, transition: Callable,
-                 observe: Callable, log_likelihood: Callable | None = None,
+                 observe: Callable | None = None, log_likelihood: Callable | None = None,
                  transition_truth: Callable | None = None, sample_truth_initial: Callable | None = None,
+                 h: Callable | None = None, obs_std=None, obs_cov=None, state_positions=None,
+                 obs_positions=None, period: float | None = None,
                  n_steps: int = 20, name: str = "custom") -> None:
         dim_x, dim_y = check_int(dim_x, "from_functions: dim_x", lo=1), check_int(dim_y, "from_functions: dim_y", lo=1)
         n_steps = check_model_numbers("from_functions", n_steps=n_steps)
+        self.dim_x, self.dim_y, self.n_steps, self.name = dim_x, dim_y, n_steps, name
+        cov = None
+        if h is not None or obs_std is not None or obs_cov is not None:
+            if h is None:
+                raise ValueError("from_functions: obs_std/obs_cov declare y = h(x) + N(0, R) and need h as well")
+            if observe is not None or log_likelihood is not None:
+                raise ValueError("from_functions: with h and obs_std/obs_cov, observe and log_likelihood are "
+                                 "derived; give one or the other")
+            cov = as_covariance(obs_std, obs_cov, dim_y, "from_functions")
+            observe, log_likelihood = self._gaussian_observe, self._gaussian_log_likelihood
+            self._chol = np.linalg.cholesky(cov)
         for key, fn in (("sample_initial", sample_initial), ("transition", transition), ("observe", observe)):
             if not callable(fn):
-                raise ValueError(f"from_functions: {key} must be a callable, got {type(fn).__name__}")
-        self.dim_x, self.dim_y, self.n_steps, self.name = dim_x, dim_y, n_steps, name
+                raise ValueError(f"from_functions: {key} must be a callable, got {type(fn).__name__}"
+                                 + (" (or declare h with obs_std or obs_cov)" if key == "observe" else ""))
         self._init, self._trans, self._obs = sample_initial, transition, observe
         self._ll, self._trans_truth, self._init_truth = log_likelihood, transition_truth, sample_truth_initial
+        self._h = h
+        self._structure = Structure.checked(dim_x, dim_y, h=self._checked_h if h is not None else None,
+                                            obs_cov=cov, state_positions=state_positions,
+                                            obs_positions=obs_positions, period=period, owner="from_functions")
+
+    def _checked_h(self, x):
+        return model_output(self._h(x), (len(x), self.dim_y), f"model {self.name!r}: h")
+
+    def _gaussian_observe(self, x, rng):
+        hx = self._checked_h(np.asarray(x, dtype=np.float64))
+        return hx + standard_normal(rng, hx.shape) @ self._chol.T
+
+    def _gaussian_log_likelihood(self, y, x):
+        r = np.asarray(y, dtype=np.float64)[None, :] - self._checked_h(np.asarray(x, dtype=np.float64))
+        w = np.linalg.solve(self._chol, r.T)
+        return -0.5 * np.sum(w * w, axis=0)
+
+    def structure(self) -> Structure:
+        return self._structure
 
     def sample_initial(self, n, rng):
         return self._init(n, rng)
@@ -214,7 +252,31 @@ class FunctionModel(StateSpaceModel):
 
 
 def from_functions(**kwargs) -> FunctionModel:
-    """Build a model from plain functions: ``dim_x, dim_y, sample_initial(N, rng),
-    transition(x, rng), observe(x, rng)`` and optionally ``log_likelihood(y, x)``,
-    ``transition_truth``, ``sample_truth_initial(rng)``, ``n_steps``, ``name``."""
+    """Build a model from plain vectorised functions.
+
+    Parameters
+    ----------
+    dim_x, dim_y : int
+        State and observation dimensions.
+    sample_initial, transition : callable
+        ``sample_initial(N, rng) -> (N, n)`` and ``transition(x, rng) -> (N, n)`` (one analysis
+        interval, noise included).
+    observe, log_likelihood : callable, optional
+        ``observe(x, rng) -> (N, m)`` simulated observations; ``log_likelihood(y, x) -> (N,)``
+        enables the particle filter and SIR references.
+    h, obs_std, obs_cov : optional
+        Instead of ``observe``: declare ``y = h(x) + N(0, R)`` with ``h(x) -> (N, m)`` and
+        ``R = diag(obs_std**2)`` or ``obs_cov``; ``observe`` and ``log_likelihood`` are derived,
+        and the Kalman filters use ``h`` and ``R`` themselves.
+    state_positions, obs_positions, period : optional
+        Where the n state coordinates and m observations sit (and the length of a periodic
+        domain), for localisation.
+    transition_truth, sample_truth_initial, n_steps, name : optional
+        Other dynamics for the truth, its initial state, the default horizon and a label.
+
+    Raises
+    ------
+    ValueError
+        A missing or non-callable function, a bad covariance or positions of the wrong size.
+    """
     return FunctionModel(**kwargs)

@@ -5,10 +5,14 @@ Two set-ups: ``lorenz63`` (the paper's code: one analysis interval = 10 RK4 subs
 explicit Euler step of 0.01 per observation, 499 analysis steps, truth ``x_0 = 5 + N(0, I)``).
 Both: forecast noise ``N(0, 0.1 I)`` once per interval, noiseless truth, ``y = x_3 + sqrt(10) W``,
 ensemble ``X_0 ~ N(0, 100 I)``. The posterior is bimodal in (x_1, x_2) by the sign symmetry.
+``observed="all"``, ``initial_mean`` and ``state_std=0`` give the field's standard set-up
+(Sakov et al. 2012: every coordinate observed, no model noise; see the ``l63-sakov2012``
+benchmark configuration).
 """
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import numpy as np
 
@@ -63,16 +67,25 @@ class Lorenz63(AdditiveGaussianObservation):
     def __init__(self, *, scheme: str = "rk4", substeps: int = 10, dt: float = 0.01,
                  sigma: float = 10.0, rho: float = 28.0, beta: float = 8.0 / 3.0,
                  state_std: float = math.sqrt(10) / 10, obs_std: float = math.sqrt(10),
-                 initial_std: float = 10.0, truth_initial: str = "prior", n_steps: int = 50) -> None:
+                 initial_std: float = 10.0, truth_initial: str = "prior", n_steps: int = 50,
+                 observed: str | Sequence[int] = "x3", initial_mean=None) -> None:
         if scheme not in ("rk4", "euler"):
             raise ValueError(f"lorenz63: scheme must be 'rk4' or 'euler', got {scheme!r}")
         if truth_initial not in ("prior", "five"):
             raise ValueError(f"lorenz63: truth_initial must be 'prior' or 'five', got {truth_initial!r}")
         substeps = check_int(substeps, "lorenz63: substeps", lo=1)
-        n_steps = check_model_numbers("lorenz63", positive={"dt": dt, "state_std": state_std, "obs_std": obs_std,
+        n_steps = check_model_numbers("lorenz63", positive={"dt": dt, "obs_std": obs_std,
                                       "initial_std": initial_std}, finite={"sigma": sigma, "rho": rho, "beta": beta},
                                       n_steps=n_steps)
-        self.dim_x, self.dim_y = 3, 1
+        if isinstance(state_std, bool) or not np.isfinite(state_std) or state_std < 0:
+            raise ValueError(f"lorenz63: state_std must be a finite number >= 0, got {state_std!r}")
+        self.observed = _observed(observed)
+        self.dim_x, self.dim_y = 3, len(self.observed)
+        self.initial_mean = None if initial_mean is None else np.asarray(initial_mean, dtype=np.float64).reshape(-1)
+        if self.initial_mean is not None and (self.initial_mean.shape != (3,) or not np.isfinite(self.initial_mean).all()):
+            raise ValueError(f"lorenz63: initial_mean must be 3 finite numbers, got {initial_mean!r}")
+        if self.observed != (2,):
+            self.mode_coordinates = None   # x_1 or x_2 observed: the sign symmetry is broken
         self.scheme, self.substeps, self.dt = scheme, int(substeps), float(dt)
         self.params = dict(sigma=float(sigma), rho=float(rho), beta=float(beta))
         self.state_std, self.obs_std, self.initial_std = float(state_std), float(obs_std), float(initial_std)
@@ -92,27 +105,49 @@ class Lorenz63(AdditiveGaussianObservation):
         return np.ascontiguousarray(z.T)
 
     def sample_initial(self, n, rng):
-        return self.initial_std * standard_normal(rng, (n, 3))
+        x = self.initial_std * standard_normal(rng, (n, 3))
+        return x if self.initial_mean is None else self.initial_mean + x
 
     def sample_truth_initial(self, rng):
         if self.truth_initial == "five":
             return 5.0 + standard_normal(rng, (3,))
-        return self.initial_std * standard_normal(rng, (3,))
+        return self.sample_initial(1, rng)[0]
 
     def transition(self, x, rng):
         fx = self.propagate(x)
+        if self.state_std == 0:
+            return fx
         return fx + self.state_std * standard_normal(rng, fx.shape)
 
     def transition_truth(self, x, rng):
         return self.propagate(x)
 
     def h(self, x):
-        return np.asarray(x)[:, 2:3]
+        return np.asarray(x)[:, list(self.observed)]
 
     def config(self):
-        return {"name": self.name, "scheme": self.scheme, "substeps": self.substeps, "dt": self.dt,
-                **self.params, "state_std": self.state_std, "obs_std": self.obs_std,
-                "initial_std": self.initial_std, "truth_initial": self.truth_initial, "n_steps": self.n_steps}
+        out = {"name": self.name, "scheme": self.scheme, "substeps": self.substeps, "dt": self.dt,
+               **self.params, "state_std": self.state_std, "obs_std": self.obs_std,
+               "initial_std": self.initial_std, "truth_initial": self.truth_initial, "n_steps": self.n_steps}
+        if self.observed != (2,):             # keyed only away from the paper's set-up: stored keys stay
+            out["observed"] = list(self.observed)
+        if self.initial_mean is not None:
+            out["initial_mean"] = self.initial_mean.tolist()
+        return out
+
+
+def _observed(observed) -> tuple[int, ...]:
+    """"x3" (the paper's), "all", or a list of coordinate indices in 0..2, as a tuple of indices."""
+    if isinstance(observed, str):
+        named = {"x3": (2,), "all": (0, 1, 2)}
+        if observed not in named:
+            raise ValueError(f"lorenz63: observed must be 'x3', 'all' or a list of indices in 0..2, got {observed!r}")
+        return named[observed]
+    idx = tuple(int(i) for i in observed)
+    if not idx or len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) > 2 or \
+            any(isinstance(i, bool) or int(i) != i for i in observed):
+        raise ValueError(f"lorenz63: observed must list distinct indices in 0..2, got {observed!r}")
+    return idx
 
 
 def lorenz63(**kw) -> Lorenz63:
