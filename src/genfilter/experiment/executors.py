@@ -119,6 +119,28 @@ class DaskPool:
 
 
 def make_pool(executor: str, workers: int, threads: int | None, scheduler: str | None):
+    """Make the pool that runs specs: local processes (``"local"``) or a Dask cluster (``"dask"``).
+
+    Parameters
+    ----------
+    executor : {"local", "dask"}
+    workers : int
+        Number of worker processes.
+    threads : int or None
+        PyTorch threads per worker (None: 1).
+    scheduler : str or None
+        A Dask scheduler address (``"dask"`` only; None starts a local cluster).
+
+    Returns
+    -------
+    LocalPool or DaskPool
+
+    Raises
+    ------
+    ValueError
+        An unknown executor, a scheduler without ``"dask"``, Dask not installed or its scheduler
+        out of reach.
+    """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     if executor == "dask":

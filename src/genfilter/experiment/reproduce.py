@@ -172,7 +172,6 @@ def reproduce(profile: str = "quick", out: str | os.PathLike | None = None, *, w
 def write_results(out: Path, profile: str, sweeps: list[Sweep], specs, records, store: ResultStore, *,
                   wall: float, workers: int, missing: int = 0) -> Path:
     """Tables, figures and RESULTS.md from the records of :func:`reproduce`."""
-
     fig_dir, tab_dir = out / "figures", out / "tables"
     fig_dir.mkdir(parents=True, exist_ok=True)
     tab_dir.mkdir(parents=True, exist_ok=True)

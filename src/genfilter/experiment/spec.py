@@ -23,6 +23,35 @@ __all__ = ["RunSpec", "execute"]
 
 @dataclass(frozen=True)
 class RunSpec:
+    """The full configuration of one run, by registered names; :func:`execute` runs it.
+
+    Parameters
+    ----------
+    model, filter : str
+        Registered names (``genfilter.models.available()``, ``genfilter.filters.available()``).
+    n_particles, n_steps, seed : int
+        Ensemble size N (>= 2), analysis steps (None: the model's default) and seed.
+    model_params, filter_params : dict
+        Keyword arguments of the model and hyper-parameter overrides of the filter.
+    preset, budget : str, int, optional
+        A hyper-parameter preset and an online budget level (learned filters only).
+    device : str
+        Where the filter computes; stored, not hashed.
+    reference_size, prior : int, str
+        The reference's size (None: the model's default) and ``"filter"`` or ``"reference"``
+        (see :func:`genfilter.run`).
+    tag, save_particles : str, bool
+        A free label and whether to store the ensembles beside the record (neither is hashed).
+    burn_in : int, optional
+        Set for a long run scored against the truth alone (time averages after ``burn_in``
+        cycles, no reference posterior); None for a scored run.
+
+    Raises
+    ------
+    ValueError
+        A bad N, seed, step count, prior or burn-in.
+    """
+
     model: str
     filter: str
     n_particles: int = 1000
@@ -35,10 +64,8 @@ class RunSpec:
     device: str = "cpu"
     reference_size: int | None = None
     prior: str = "filter"
-    tag: str = ""                 # free label, e.g. the sweep it belongs to (not hashed)
-    save_particles: bool = False  # also store the ensembles beside the record, for figures (not hashed)
-    # a long run scored against the truth alone (time-averaged RMSE and spread after ``burn_in``
-    # cycles, no reference posterior), as the data-assimilation benchmarks report; None: a scored run
+    tag: str = ""
+    save_particles: bool = False
     burn_in: int | None = None
 
     def __post_init__(self) -> None:
@@ -59,7 +86,14 @@ class RunSpec:
         return self.burn_in is not None
 
     def build(self):
-        """The model and the filter this spec describes (cheap: no training, no reference)."""
+        """Make the model and the filter this spec describes (cheap: no training, no reference).
+
+        Returns
+        -------
+        model : genfilter.models.StateSpaceModel
+        flt : genfilter.filters.Filter
+            Configured for the model's dimensions and N.
+        """
         from .. import filters, models
 
         model = models.make(self.model, **self.model_params)
@@ -71,7 +105,19 @@ class RunSpec:
         return model, flt
 
     def config(self, model=None, flt=None) -> dict[str, Any]:
-        """Everything that changes the run's numbers, resolved (builds model and filter if not given)."""
+        """Everything that changes the run's numbers, resolved: the configuration its hash keys.
+
+        Parameters
+        ----------
+        model, flt : optional
+            The spec's model and filter, when already built (else :meth:`build` is called).
+
+        Returns
+        -------
+        dict
+            JSON-ready: the model's config, the filter's keyed hyper-parameters, N, steps, seed,
+            prior and the reference's method and size (or the burn-in of a long run).
+        """
         from .. import reference as refmod
 
         if model is None or flt is None:
@@ -88,10 +134,27 @@ class RunSpec:
         return out
 
     def key(self) -> str:
+        """The hash of :meth:`config`, under which the store files the record.
+
+        Returns
+        -------
+        str
+        """
         return config_hash(self.config())
 
     def reference_group(self, model=None) -> tuple:
-        """Runs with the same group share one truth and one reference."""
+        """The group of runs that share one truth and one reference.
+
+        Parameters
+        ----------
+        model : genfilter.models.StateSpaceModel, optional
+            The spec's model, when already built.
+
+        Returns
+        -------
+        tuple
+            Hashable; equal for specs whose truth and reference are the same.
+        """
         import json
 
         from .. import reference as refmod
@@ -118,12 +181,27 @@ def environment(device: str, threads: int | None) -> dict[str, Any]:
 
 def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, reference: Any = True,
             progress=None) -> dict[str, Any]:
-    """Run ``spec``; return ``{"status": "ok", ...figures}`` or ``{"status": "failed", "reason": ...}``.
+    """Run ``spec`` and describe it as a record; a failure is a record too, not an exception.
 
-    Every record carries ``config`` (hashed), ``hash``, ``spec`` and ``environment``. With
-    ``keep=True`` the :class:`RunResult` itself is returned under ``"result"`` (not JSON).
-    ``reference`` may be a precomputed reference of this spec's truth (shared by a driver).
     KeyboardInterrupt is not caught: an interrupted run leaves no record.
+
+    Parameters
+    ----------
+    spec : RunSpec
+    threads : int, optional
+        PyTorch threads for this run.
+    keep : bool
+        Also return the :class:`~genfilter.RunResult` under ``"result"`` (not JSON).
+    reference : True or genfilter.reference.Reference
+        True to compute (or load) the reference, or a precomputed one of this spec's truth.
+    progress : callable, optional
+        ``progress(step, n_steps)`` after each analysis.
+
+    Returns
+    -------
+    dict
+        ``{"status": "ok", ...figures}`` or ``{"status": "failed", "reason": ...}``, each with
+        ``config`` (hashed), ``hash``, ``spec`` and ``environment``.
     """
     from .._torch import set_threads
     from ..cycle import run

@@ -99,7 +99,7 @@ class Sweep:
         return out
 
     def preset_for(self, name: str, budget: int | None) -> str | None:
-        """This sweep's preset for filter ``name`` at ``budget`` (None where the preset lacks it)."""
+        """The preset of this sweep for filter ``name`` at ``budget`` (None where the preset lacks it)."""
         if not self.preset:
             return None
         from ..presets import read_preset
@@ -122,6 +122,7 @@ class Sweep:
 
 
 def available_sweeps() -> list[str]:
+    """The names of the shipped sweeps (``genfilter sweep NAME``), sorted."""
     return sorted(p.stem for p in SWEEP_DIR.glob("*.toml") if p.stem != "profiles")
 
 

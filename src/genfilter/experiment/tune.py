@@ -318,7 +318,6 @@ def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE,
 
     ``workers`` > 1 runs that many processes on the shared storage. Returns the study.
     """
-
     study = open_study(setup, storage, sampler=sampler)
     _fail_stale(study)
     todo = _remaining(study, n_trials)
