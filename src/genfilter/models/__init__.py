@@ -28,17 +28,48 @@ _REGISTRY: dict[str, Callable[..., StateSpaceModel]] = {
 
 
 def register(name: str, factory: Callable[..., StateSpaceModel]) -> None:
-    """Make ``factory(**params)`` reachable as ``make(name, **params)``."""
+    """Make ``factory(**params)`` reachable as ``make(name, **params)`` and from the CLI.
+
+    Parameters
+    ----------
+    name : str
+        The model's name (an existing name is replaced).
+    factory : callable
+        A :class:`StateSpaceModel` subclass or a function returning a model.
+    """
     _REGISTRY[name] = factory
 
 
 def available() -> list[str]:
+    """The names of the registered models.
+
+    Returns
+    -------
+    list of str
+        Sorted.
+    """
     return sorted(_REGISTRY)
 
 
 def check_params(factory: Callable, params: dict, label: str) -> None:
-    """``ValueError`` listing the known ones if ``params`` has a name ``factory`` does not take
-    (nothing is checked where the factory accepts ``**kwargs`` or has no signature)."""
+    """Refuse parameters that ``factory`` does not take.
+
+    Nothing is checked where the factory accepts ``**kwargs`` or has no signature.
+
+    Parameters
+    ----------
+    factory : callable
+        A model class or factory.
+    params : dict
+        The keyword arguments to be passed.
+    label : str
+        The model's name in the error message.
+
+    Raises
+    ------
+    ValueError
+        A parameter the factory does not take; the message lists those it does.
+    """
     import inspect
 
     try:
@@ -54,7 +85,24 @@ def check_params(factory: Callable, params: dict, label: str) -> None:
 
 
 def make(name: str, **params) -> StateSpaceModel:
-    """Build a registered model; an unknown name or parameter raises ``ValueError``."""
+    """Build a registered model.
+
+    Parameters
+    ----------
+    name : str
+        A name from :func:`available` (``quadratic``, ``lorenz63``, ``lorenz96``, ...).
+    **params
+        The model's parameters (see its class).
+
+    Returns
+    -------
+    StateSpaceModel
+
+    Raises
+    ------
+    ValueError
+        An unknown name, an unknown parameter or a bad value.
+    """
     if name not in _REGISTRY:
         raise ValueError(f"unknown model {name!r}; available: {', '.join(available())}")
     factory = _REGISTRY[name]

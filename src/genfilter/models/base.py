@@ -22,7 +22,25 @@ __all__ = ["StateSpaceModel", "FunctionModel", "from_functions", "standard_norma
 
 
 def standard_normal(rng, shape: tuple[int, ...]) -> np.ndarray:
-    """Standard normal float64 draws of ``shape`` from a NumPy or torch generator."""
+    """Standard normal float64 draws from a NumPy or torch generator.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator or torch.Generator
+        The generator to draw from (a torch generator on the CPU).
+    shape : tuple of int
+        The shape of the draws.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 draws of ``shape``.
+
+    Raises
+    ------
+    TypeError
+        ``rng`` is neither kind of generator.
+    """
     if isinstance(rng, np.random.Generator):
         return rng.standard_normal(shape)
     import torch
@@ -40,6 +58,9 @@ class StateSpaceModel:
     may follow other dynamics than the forecast model, e.g. noiseless Lorenz-63).
     ``reference_method`` names how :mod:`genfilter.reference` computes the exact or near-exact
     posterior: ``"kalman"``, ``"block-sir"`` or ``"sir"`` (the default when a likelihood exists).
+    ``mode_coordinates`` lists the coordinates whose sign tells a particle's mode, for the
+    mode-switching metrics (None: not bimodal by sign, or unknown). The recipe is in the user guide,
+    [Models](../../guide/models.md).
     """
 
     name: str = "custom"
@@ -47,48 +68,150 @@ class StateSpaceModel:
     dim_y: int
     n_steps: int = 20
     reference_method: str | None = None
-    # coordinates whose sign tells a particle's mode, for the mode-switching metric (None: not bimodal
-    # by sign, or unknown)
     mode_coordinates: Sequence[int] | None = None
 
     # -- the three required pieces -------------------------------------------------------------
     def sample_initial(self, n: int, rng) -> np.ndarray:
+        """Draw the initial ensemble from the initial law.
+
+        Parameters
+        ----------
+        n : int
+            Number of particles N.
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        numpy.ndarray
+            The particles, shape (N, n).
+        """
         raise NotImplementedError
 
     def transition(self, x: np.ndarray, rng) -> np.ndarray:
+        """Move every particle over one analysis interval, model noise included.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The particles, shape (N, n).
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        numpy.ndarray
+            The forecast particles, shape (N, n).
+        """
         raise NotImplementedError
 
     def observe(self, x: np.ndarray, rng) -> np.ndarray:
+        """Simulate one observation of every particle.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The particles, shape (N, n).
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        numpy.ndarray
+            The simulated observations, shape (N, m).
+        """
         raise NotImplementedError
 
     # -- optional pieces ----------------------------------------------------------------------
     def log_likelihood(self, y: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """log h(y | x_i) for each row of ``x``, shape (N,); ``y`` is one observation (m,)."""
+        """The log-density log h(y | x_i) of one observation under each particle (optional).
+
+        Parameters
+        ----------
+        y : numpy.ndarray
+            One observation, shape (m,).
+        x : numpy.ndarray
+            The particles, shape (N, n).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (N,); -inf is allowed, NaN and +inf are not.
+
+        Raises
+        ------
+        NotImplementedError
+            The model has no likelihood (the default): SIR and SIR references are unavailable.
+        """
         raise NotImplementedError(f"model {self.name!r} has no log_likelihood")
 
     @property
     def has_likelihood(self) -> bool:
+        """True when the model implements :meth:`log_likelihood`."""
         return type(self).log_likelihood is not StateSpaceModel.log_likelihood
 
     def sample_truth_initial(self, rng) -> np.ndarray:
-        """The true initial state, shape (n,); by default one draw of the initial law."""
+        """Draw the true initial state; by default one draw of the initial law.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state, shape (n,).
+        """
         return self.sample_initial(1, rng)[0]
 
     def transition_truth(self, x: np.ndarray, rng) -> np.ndarray:
-        """One interval of the true dynamics; by default the forecast transition."""
+        """One interval of the true dynamics; by default the forecast :meth:`transition`.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The true state as one row, shape (1, n).
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        numpy.ndarray
+            The next true state, shape (1, n).
+        """
         return self.transition(x, rng)
 
     def config(self) -> dict:
-        """Parameters identifying this model (used to key caches and run records)."""
+        """Parameters identifying this model, which key caches and run records.
+
+        Returns
+        -------
+        dict
+            JSON-ready values, ``name`` among them.
+        """
         return {"name": self.name, "dim_x": self.dim_x, "dim_y": self.dim_y}
 
     def structure(self) -> Structure:
-        """What this model declares to the filters (:class:`genfilter.structure.Structure`): by default
-        nothing, so filters work from simulated observations alone."""
+        """What this model declares to the filters: by default nothing, so filters work from
+        simulated observations alone.
+
+        Returns
+        -------
+        genfilter.structure.Structure
+            ``h`` and ``R`` of additive Gaussian observations and the positions, where declared.
+        """
         return Structure()
 
     def block_models(self) -> list[tuple[np.ndarray, np.ndarray, "StateSpaceModel"]] | None:
-        """Independent blocks ``(state_idx, obs_idx, submodel)`` if the model factorises, else None."""
+        """Independent blocks of a model that factorises, for the block-SIR reference.
+
+        Returns
+        -------
+        list of (numpy.ndarray, numpy.ndarray, StateSpaceModel) or None
+            ``(state_idx, obs_idx, submodel)`` per block, or None (the default) when the model
+            does not factorise.
+        """
         return None
 
     def __repr__(self) -> str:
@@ -97,11 +220,49 @@ class StateSpaceModel:
 
     # -- helpers -------------------------------------------------------------------------------
     def check_ensemble(self, x: np.ndarray, what: str = "ensemble") -> np.ndarray:
-        """Validate an (N, dim_x) ensemble and return it as float64."""
+        """Validate an ensemble of this model's states.
+
+        Parameters
+        ----------
+        x : array_like
+            The particles, shape (N, dim_x).
+        what : str
+            The name used in the error message.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``x`` as finite float64.
+
+        Raises
+        ------
+        ValueError
+            A wrong shape or a non-finite value.
+        """
         return check_array(x, self.dim_x, what)
 
     def simulate_truth(self, n_steps: int, rng) -> tuple[np.ndarray, np.ndarray]:
-        """A true trajectory (n_steps+1, n) and its observations (n_steps, m), every output checked."""
+        """Simulate a true trajectory and its observations, every model output checked.
+
+        Parameters
+        ----------
+        n_steps : int
+            Number of analysis steps T.
+        rng : numpy.random.Generator or torch.Generator
+            The only source of randomness.
+
+        Returns
+        -------
+        truth : numpy.ndarray
+            The states at times 0..T, shape (T+1, n).
+        observations : numpy.ndarray
+            The observations at times 1..T, shape (T, m).
+
+        Raises
+        ------
+        genfilter.errors.ModelOutputError
+            A model function returned the wrong shape, type or a non-finite value.
+        """
         x = np.empty((n_steps + 1, self.dim_x))
         y = np.empty((n_steps, self.dim_y))
         x0 = np.asarray(self.sample_truth_initial(rng), dtype=np.float64).reshape(-1)
@@ -122,6 +283,7 @@ def model_output(value, shape: tuple[int, int], what: str) -> np.ndarray:
 
 
 def checked_transition(model, x, rng, t: int, *, truth: bool = False) -> np.ndarray:
+    """``model.transition`` (or ``transition_truth``) of ``x`` at step ``t``, its output checked."""
     fn = model.transition_truth if truth else model.transition
     with np.errstate(over="ignore", invalid="ignore"):
         out = fn(x, rng)
@@ -135,6 +297,8 @@ def checked_transition(model, x, rng, t: int, *, truth: bool = False) -> np.ndar
 
 
 def checked_observe(model, x, rng, t: int) -> np.ndarray:
+    """``model.observe`` of ``x`` at step ``t``, its output checked (a 1-D output of a scalar observation
+    becomes a column)."""
     with np.errstate(over="ignore", invalid="ignore"):
         out = model.observe(x, rng)
     if np.ndim(out) == 1 and model.dim_y == 1 and len(x) > 1:
@@ -177,7 +341,7 @@ def check_model_numbers(owner: str, *, positive: dict | None = None, finite: dic
 
 
 class FunctionModel(StateSpaceModel):
-    """A model built from plain vectorised functions (see :func:`from_functions`)."""
+    """A model built from plain vectorised functions: :func:`from_functions` documents its parameters."""
 
     def __init__(self, *, dim_x: int, dim_y: int, sample_initial: Callable, transition: Callable,
                  observe: Callable | None = None, log_likelihood: Callable | None = None,
@@ -252,27 +416,28 @@ class FunctionModel(StateSpaceModel):
 
 
 def from_functions(**kwargs) -> FunctionModel:
-    """Build a model from plain vectorised functions.
+    """Build a model from plain vectorised functions (keyword arguments only).
 
     Parameters
     ----------
     dim_x, dim_y : int
         State and observation dimensions.
     sample_initial, transition : callable
-        ``sample_initial(N, rng) -> (N, n)`` and ``transition(x, rng) -> (N, n)`` (one analysis
-        interval, noise included).
+        ``sample_initial(N, rng) -> (N, n)``; ``transition(x, rng) -> (N, n)`` over one analysis
+        interval, noise included.
     observe, log_likelihood : callable, optional
-        ``observe(x, rng) -> (N, m)`` simulated observations; ``log_likelihood(y, x) -> (N,)``
-        enables the particle filter and SIR references.
+        ``observe(x, rng) -> (N, m)``; ``log_likelihood(y, x) -> (N,)`` enables SIR and SIR references.
     h, obs_std, obs_cov : optional
-        Instead of ``observe``: declare ``y = h(x) + N(0, R)`` with ``h(x) -> (N, m)`` and
-        ``R = diag(obs_std**2)`` or ``obs_cov``; ``observe`` and ``log_likelihood`` are derived,
-        and the Kalman filters use ``h`` and ``R`` themselves.
+        Instead of ``observe``: ``y = h(x) + N(0, R)`` with ``R = diag(obs_std**2)`` or ``obs_cov``;
+        ``observe`` and ``log_likelihood`` are derived, and the Kalman filters use ``h`` and ``R``.
     state_positions, obs_positions, period : optional
-        Where the n state coordinates and m observations sit (and the length of a periodic
-        domain), for localisation.
+        Where the coordinates and observations sit (and a periodic domain's length), for localisation.
     transition_truth, sample_truth_initial, n_steps, name : optional
         Other dynamics for the truth, its initial state, the default horizon and a label.
+
+    Returns
+    -------
+    FunctionModel
 
     Raises
     ------

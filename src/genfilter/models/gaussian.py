@@ -15,9 +15,10 @@ from .base import StateSpaceModel, standard_normal
 class AdditiveGaussianObservation(StateSpaceModel):
     """Base for models with ``observe(x) = h(x) + noise``, the noise N(0, R) declared.
 
-    ``obs_std`` may be a float (the built-in models: R = obs_std² I) or an array of m stds;
-    ``obs_cov`` (m, m), where set, takes precedence. ``state_positions``, ``obs_positions`` and
-    ``period`` may be set for localisation.
+    A subclass implements :meth:`h` and sets ``obs_std``, a float (the built-in models:
+    R = obs_std² I) or an array of m stds, or ``obs_cov`` (m, m), which takes precedence.
+    ``state_positions``, ``obs_positions`` and ``period`` may be set for localisation.
+    ``observe``, ``log_likelihood`` and ``structure`` follow.
     """
 
     obs_std: float | np.ndarray | None = None
@@ -27,6 +28,18 @@ class AdditiveGaussianObservation(StateSpaceModel):
     period: float | None = None
 
     def h(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        """The noise-free observation of every particle.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The particles, shape (N, n).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (N, m).
+        """
         raise NotImplementedError
 
     # -- the noise, derived once from obs_std or obs_cov --------------------------------------------

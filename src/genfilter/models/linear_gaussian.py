@@ -9,6 +9,30 @@ from .gaussian import AdditiveGaussianObservation
 
 
 class LinearGaussian(AdditiveGaussianObservation):
+    """The linear-Gaussian model, whose posterior :meth:`kalman` computes exactly.
+
+    Parameters
+    ----------
+    dim, obs_dim : int
+        State dimension n and observation dimension m.
+    A : array_like, optional
+        Transition matrix (n, n); default a damped rotation (factor 0.9, angle 0.3) in each pair of
+        coordinates.
+    H : array_like, optional
+        Observation matrix (m, n); default observes the first m coordinates.
+    state_std, obs_std, initial_std : float
+        Standard deviations sigma, gamma and of the initial law (> 0).
+    initial_mean : array_like, optional
+        Mean of the initial law (default 0).
+    n_steps : int
+        Default number of analysis steps.
+
+    Raises
+    ------
+    ValueError
+        A bad dimension, a matrix of the wrong shape or a bad number.
+    """
+
     name = "linear-gaussian"
     reference_method = "kalman"
 
@@ -53,8 +77,21 @@ class LinearGaussian(AdditiveGaussianObservation):
 
     # -- exact Kalman filter ------------------------------------------------------------------
     def kalman(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Exact posterior means (T, n) and covariances (T, n, n) after each observation; a row of NaN
-        is a step without data (prediction only), as in :func:`genfilter.assimilate`."""
+        """The exact filtering posterior after each observation (the Kalman filter).
+
+        Parameters
+        ----------
+        observations : numpy.ndarray
+            Shape (T, m); a row of NaN is a step without data (prediction only), as in
+            :func:`genfilter.assimilate`.
+
+        Returns
+        -------
+        means : numpy.ndarray
+            Shape (T, n).
+        covs : numpy.ndarray
+            Shape (T, n, n).
+        """
         n = self.dim_x
         mean, cov = self.initial_mean.copy(), self.initial_std**2 * np.eye(n)
         Q, R = self.state_std**2 * np.eye(n), self.obs_std**2 * np.eye(self.dim_y)

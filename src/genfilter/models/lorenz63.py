@@ -60,6 +60,33 @@ def _rk4_rows(z: np.ndarray, dt: float, sigma: float = 10.0, rho: float = 28.0, 
 
 
 class Lorenz63(AdditiveGaussianObservation):
+    """Lorenz-63 with additive Gaussian observations of some coordinates (by default x_3 alone).
+
+    Parameters
+    ----------
+    scheme : {"rk4", "euler"}
+        Integrator of the flow.
+    substeps, dt : int, float
+        Integrator steps of ``dt`` per analysis interval.
+    sigma, rho, beta : float
+        The parameters of the vector field.
+    state_std, obs_std, initial_std : float
+        Model-noise std (>= 0, once per interval), observation-noise std and initial-law std.
+    truth_initial : {"prior", "five"}
+        The true initial state: a draw of the initial law, or ``5 + N(0, I)``.
+    n_steps : int
+        Default number of analysis steps.
+    observed : "x3", "all" or list of int
+        The observed coordinates.
+    initial_mean : array_like of 3 floats, optional
+        Mean of the initial law (default 0).
+
+    Raises
+    ------
+    ValueError
+        An unknown scheme, truth or observed set, or a bad number.
+    """
+
     name = "lorenz63"
     reference_method = "sir"
     mode_coordinates = (0,)   # y sees x_3 only: the two modes are the signs of (x_1, x_2)
@@ -94,7 +121,18 @@ class Lorenz63(AdditiveGaussianObservation):
             self.name = "lorenz63-euler"
 
     def propagate(self, x: np.ndarray) -> np.ndarray:
-        """The deterministic flow over one analysis interval (computed on the (3, N) transpose)."""
+        """The deterministic flow over one analysis interval.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The particles, shape (N, 3).
+
+        Returns
+        -------
+        numpy.ndarray
+            The particles after the flow, shape (N, 3).
+        """
         z = np.ascontiguousarray(np.asarray(x, dtype=float).T)
         p = self.params
         for _ in range(self.substeps):

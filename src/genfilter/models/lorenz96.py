@@ -55,7 +55,36 @@ def _observed_indices(observed, n: int) -> np.ndarray:
 
 
 class Lorenz96(AdditiveGaussianObservation):
-    """Lorenz-96 with a declared observation model (see the module docstring for the defaults)."""
+    """Lorenz-96 on a ring of ``dim`` coordinates with declared additive Gaussian observations.
+
+    The defaults are the set-up of Sakov & Oke (2008) described in the module docstring.
+
+    Parameters
+    ----------
+    dim : int
+        Number of coordinates n (>= 4).
+    forcing : float
+        The forcing F.
+    dt, substeps : float, int
+        RK4 steps of ``dt`` per observation interval.
+    state_std : float
+        Std of the additive model noise (0: none).
+    observed : "all", int or list of int
+        Every coordinate, every k-th one, or a list of indices.
+    obs_std, obs_cov : float, array_like
+        Observation noise: a std (scalar or one per observation) or a covariance (m, m), which wins.
+    obs_map : {"identity", "abs", "square"}
+        ``h`` applied to the observed coordinates (the last two make each posterior bimodal by sign).
+    initial_mean, initial_std : array_like, float
+        The initial law N(initial_mean, initial_std² I); the mean defaults to e_1.
+    n_steps : int
+        Default number of analysis steps.
+
+    Raises
+    ------
+    ValueError
+        A bad dimension, observed set, map, covariance or number.
+    """
 
     name = "lorenz96"
     reference_method = "sir"
@@ -97,7 +126,18 @@ class Lorenz96(AdditiveGaussianObservation):
         self.mode_coordinates = tuple(int(i) for i in self.observed) if obs_map != "identity" else None
 
     def propagate(self, x: np.ndarray) -> np.ndarray:
-        """The deterministic flow over one observation interval."""
+        """The deterministic flow over one observation interval.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            The particles, shape (N, n).
+
+        Returns
+        -------
+        numpy.ndarray
+            The particles after the flow, shape (N, n).
+        """
         x = np.asarray(x, dtype=np.float64)
         for _ in range(self.substeps):
             x = _rk4(x, self.dt, self.forcing)

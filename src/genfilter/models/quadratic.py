@@ -17,6 +17,28 @@ from .gaussian import AdditiveGaussianObservation
 
 
 class Quadratic(AdditiveGaussianObservation):
+    """Rotating 2x2 blocks observed through squares: ``y_j = x_{2j}^2 + noise``.
+
+    Each block's posterior is bimodal (the sign of its unobserved coordinate); the blocks are
+    independent, so the reference is a block-wise SIR.
+
+    Parameters
+    ----------
+    dim : int
+        State dimension n, even (n/2 observations).
+    a, c : float
+        The block ``[[a, -c], [c, a]]`` of the linear transition.
+    state_std, obs_std, initial_std : float
+        Standard deviations of the model noise, the observation noise and the initial law (> 0).
+    n_steps : int
+        Default number of analysis steps.
+
+    Raises
+    ------
+    ValueError
+        An odd or too small ``dim``, a non-positive std or a non-finite number.
+    """
+
     name = "quadratic"
     reference_method = "block-sir"
 
@@ -39,7 +61,7 @@ class Quadratic(AdditiveGaussianObservation):
 
     @property
     def F(self) -> np.ndarray:
-        """The dense (n, n) transition matrix (built on request; transition applies the 2x2 blocks)."""
+        """The dense (n, n) transition matrix, built on request (``transition`` applies the 2x2 blocks)."""
         return np.kron(np.eye(self.dim_y), self.block)
 
     def sample_initial(self, n, rng):
