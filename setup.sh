@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up genfilter in ./.venv (idempotent): a virtual environment, PyTorch's CPU build where no torch
-# is installed yet, then the package itself. `bash setup.sh --dev` adds the test tools,
+# is installed yet, then the package itself. `bash setup.sh --dev` adds the test and lint tools (pytest, ruff),
 # `bash setup.sh --dask` the Dask executor, `--netcdf` xarray for NetCDF files, `--docs` the documentation
 # tools (mkdocs; --dev includes all three). Override the interpreter with PYTHON=..., the torch requirement with
 # TORCH_SPEC=... (default: the CPU wheel torch==2.13.0; any torch>=2.2 works). TORCH_SPEC is split into words,

@@ -64,15 +64,14 @@ def test_etkf_mean_is_the_kalman_update_and_its_anomalies_the_square_root(rng):
     y_obs = rng.standard_normal(m)
     P = np.cov(x.T)
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+    analyses = {}
     for rotation in (False, True):
         flt = gf.filters.make("etkf", rotation=rotation, seed=4)
         flt.declare(Structure(h=lambda v: v @ H.T, obs_cov=R))
-        xa = flt.assimilate(x, x @ H.T, y_obs)
+        xa = analyses[rotation] = flt.assimilate(x, x @ H.T, y_obs)
         assert np.allclose(xa.mean(0), x.mean(0) + K @ (y_obs - H @ x.mean(0)), atol=1e-10)
         assert np.allclose(np.cov(xa.T), (np.eye(n) - K @ H) @ P, atol=1e-10)
-        if rotation:
-            assert not np.allclose(xa, plain)      # the members are mixed, the moments kept
-        plain = xa
+    assert not np.allclose(analyses[True], analyses[False])   # the members are mixed, the moments kept
 
 
 def test_gaspari_cohn_known_values_and_compact_support():

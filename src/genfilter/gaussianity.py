@@ -37,7 +37,7 @@ class GaussianityTest:
 
     @property
     def gaussian(self) -> bool:
-        """z within the threshold (NaN, from too few samples, is never Gaussian)."""
+        """True when z is within the threshold (NaN, from too few samples, is never Gaussian)."""
         return bool(self.z <= self.threshold)
 
     def as_dict(self) -> dict[str, float | bool]:

@@ -31,6 +31,8 @@ class OdeStepper:
 
 
 class Euler(OdeStepper):
+    """Explicit Euler, order 1."""
+
     order, evals_per_step = 1, 1
 
     def step(self, f, t, x, h):
@@ -49,6 +51,8 @@ class Heun(OdeStepper):
 
 
 class RK4(OdeStepper):
+    """The classical fourth-order Runge-Kutta method."""
+
     order, evals_per_step = 4, 4
 
     def step(self, f, t, x, h):
@@ -126,6 +130,8 @@ class SdeStepper:
 
 
 class EulerMaruyama(SdeStepper):
+    """Euler-Maruyama: strong order 1 for additive noise (order 1/2 in general)."""
+
     order = 1.0  # strong order 1 for additive noise
 
     def step(self, a, s, t, x, h, dw):

@@ -327,16 +327,20 @@ class Dim:
 
 
 def log_range(lo: float, hi: float) -> Dim:
+    """A float searched on a log scale in [lo, hi] (0 < lo)."""
     return Dim("log", lo, hi)
 
 
 def linear_range(lo: float, hi: float) -> Dim:
+    """A float searched uniformly in [lo, hi]."""
     return Dim("linear", lo, hi)
 
 
 def int_range(lo: int, hi: int, *, log: bool = False) -> Dim:
+    """An integer searched in [lo, hi], on a log scale with ``log=True``."""
     return Dim("int-log" if log else "int", lo, hi)
 
 
 def choice(*options: Any) -> Dim:
+    """One of ``options``."""
     return Dim("choice", choices=tuple(options))

@@ -36,13 +36,31 @@ DEFAULT_SIZES = {"block-sir": 100_000, "sir": 1_000_000}
 
 @dataclass
 class Reference:
+    """The reference posterior of every analysis step of one series of observations.
+
+    Parameters
+    ----------
+    method : str
+        ``"kalman"``, ``"block-sir"`` or ``"sir"``.
+    size : int
+        Its number of particles (0 for the exact Kalman reference).
+    quantiles : numpy.ndarray
+        (T, Q, n) marginal quantile functions at the midpoints ``(j + 1/2)/Q``.
+    samples : numpy.ndarray
+        (T, S, n) joint draws, stored in float32.
+    means, covs : numpy.ndarray
+        (T, n) and (T, n, n) weighted means and covariances.
+    ess : numpy.ndarray
+        (T,) effective sample size of each weighted cloud (inf for Kalman).
+    """
+
     method: str
     size: int
-    quantiles: np.ndarray     # (T, Q, n)
-    samples: np.ndarray       # (T, S, n)
-    means: np.ndarray         # (T, n)
-    covs: np.ndarray          # (T, n, n)
-    ess: np.ndarray           # (T,) effective sample size of the weighted cloud (size for Kalman)
+    quantiles: np.ndarray
+    samples: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    ess: np.ndarray
 
     def __post_init__(self) -> None:
         # joint samples are stored in float32 (plots, joint checks); round now so a cached and a
@@ -231,6 +249,7 @@ def resolved_size(model: StateSpaceModel, size: int | None) -> int:
 
 
 def cache_dir() -> Path:
+    """The folder of cached references: ``$GENFILTER_CACHE/references``, by default under ``~/.cache/genfilter``."""
     return Path(os.environ.get("GENFILTER_CACHE", Path.home() / ".cache" / "genfilter")) / "references"
 
 

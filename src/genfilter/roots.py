@@ -95,13 +95,13 @@ def bracket_increasing(fun: Fun, x0: torch.Tensor, step: Union[float, torch.Tens
             break
         passes += 1
         up = f0[act] < 0
-        l, h, fl, fh = lo[act], hi[act], flo[act], fhi[act]
-        cand = torch.where(up, h + width[act], l - width[act])
+        left, right, fl, fh = lo[act], hi[act], flo[act], fhi[act]
+        cand = torch.where(up, right + width[act], left - width[act])
         fc = fun(act, cand, False)[0]
         # moving up: the old hi becomes lo; moving down: the old lo becomes hi
-        l, h = torch.where(up, h, cand), torch.where(up, cand, l)
+        left, right = torch.where(up, right, cand), torch.where(up, cand, left)
         fl, fh = torch.where(up, fh, fc), torch.where(up, fc, fl)
-        lo[act], hi[act], flo[act], fhi[act] = l, h, fl, fh
+        lo[act], hi[act], flo[act], fhi[act] = left, right, fl, fh
         width[act] = 2 * width[act]
         expansions[act] += 1
         bad = ~torch.isfinite(fc)
@@ -165,13 +165,13 @@ def solve_increasing(fun: Fun, x0: torch.Tensor, *, step: Union[float, torch.Ten
         evaluations[act] += 1
         res = fx.abs()
         done = res <= goal[act]
-        l, h = torch.where(fx < 0, x, lo[act]), torch.where(fx > 0, x, hi[act])
+        left, right = torch.where(fx < 0, x, lo[act]), torch.where(fx > 0, x, hi[act])
         newton = x - fx / der
-        ok = (der > 0) & (newton > l) & (newton < h) & (~took_newton[act] | (res <= 0.5 * prev[act]))
-        x = torch.where(done, x, torch.where(ok, newton, 0.5 * (l + h)))
-        lo[act], hi[act], xi[act], prev[act], took_newton[act] = l, h, x, res, ok
+        ok = (der > 0) & (newton > left) & (newton < right) & (~took_newton[act] | (res <= 0.5 * prev[act]))
+        x = torch.where(done, x, torch.where(ok, newton, 0.5 * (left + right)))
+        lo[act], hi[act], xi[act], prev[act], took_newton[act] = left, right, x, res, ok
         residual[act], evaluated[act] = res, done
-        act = act[~done & ((h - l) > tiny * (1.0 + x.abs()))]
+        act = act[~done & ((right - left) > tiny * (1.0 + x.abs()))]
     # residual at the returned point for the elements that moved after their last evaluation
     todo = torch.nonzero(~evaluated & ~failed).squeeze(-1)
     if todo.numel():

@@ -58,6 +58,23 @@ def available() -> list[str]:
 
 
 def get_class(name: str) -> type[Filter]:
+    """The class of a registered filter, imported on first use.
+
+    Parameters
+    ----------
+    name : str
+        A name from :func:`available`.
+
+    Returns
+    -------
+    type
+        The :class:`Filter` subclass.
+
+    Raises
+    ------
+    ValueError
+        An unknown name; the message lists the available ones.
+    """
     if name not in _REGISTRY or _load(name) is None:
         raise ValueError(f"unknown filter {name!r}; available: {', '.join(available())}")
     return _load(name)

@@ -250,4 +250,5 @@ class CoordinatewiseNet(nn.Module):
 
 
 def count_parameters(module: nn.Module) -> int:
+    """The number of trainable and frozen scalars of ``module``."""
     return sum(p.numel() for p in module.parameters())

@@ -18,6 +18,7 @@ __all__ = ["load_preset", "preset_path", "read_preset", "write_preset_entry", "l
 
 
 def preset_path(preset: str) -> Path:
+    """The file of ``preset``: itself when it names a JSON file (or any existing path), else the shipped one."""
     p = Path(preset)
     if p.suffix == ".json" or p.exists():
         return p
@@ -25,6 +26,7 @@ def preset_path(preset: str) -> Path:
 
 
 def read_preset(preset: str) -> dict[str, Any]:
+    """The parsed JSON of ``preset``; ``ValueError`` when it is unknown or unreadable."""
     path = preset_path(preset)
     if not path.exists():
         shipped = sorted(q.stem for q in HERE.glob("*.json"))
