@@ -28,23 +28,19 @@ class RunSpec:
     Parameters
     ----------
     model, filter : str
-        Registered names (``genfilter.models.available()``, ``genfilter.filters.available()``).
+        Registered names of a model and a filter.
     n_particles, n_steps, seed : int
         Ensemble size N (>= 2), analysis steps (None: the model's default) and seed.
     model_params, filter_params : dict
         Keyword arguments of the model and hyper-parameter overrides of the filter.
-    preset, budget : str, int, optional
-        A hyper-parameter preset and an online budget level (learned filters only).
-    device : str
-        Where the filter computes; stored, not hashed.
+    preset, budget, device : str, int, str
+        A hyper-parameter preset, an online budget level (learned filters), the filter's device.
     reference_size, prior : int, str
-        The reference's size (None: the model's default) and ``"filter"`` or ``"reference"``
-        (see :func:`genfilter.run`).
+        The reference's size (None: the model's default); ``prior`` as in :func:`genfilter.run`.
     tag, save_particles : str, bool
-        A free label and whether to store the ensembles beside the record (neither is hashed).
+        A free label; store the ensembles beside the record (neither is hashed).
     burn_in : int, optional
-        Set for a long run scored against the truth alone (time averages after ``burn_in``
-        cycles, no reference posterior); None for a scored run.
+        A long run scored against the truth alone, averaged after ``burn_in`` cycles (None: scored).
 
     Raises
     ------
