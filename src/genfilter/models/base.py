@@ -423,15 +423,13 @@ def from_functions(**kwargs) -> FunctionModel:
     dim_x, dim_y : int
         State and observation dimensions.
     sample_initial, transition : callable
-        ``sample_initial(N, rng) -> (N, n)``; ``transition(x, rng) -> (N, n)`` over one analysis
-        interval, noise included.
+        ``sample_initial(N, rng) -> (N, n)``; ``transition(x, rng) -> (N, n)``: one interval, with noise.
     observe, log_likelihood : callable, optional
         ``observe(x, rng) -> (N, m)``; ``log_likelihood(y, x) -> (N,)`` enables SIR and SIR references.
     h, obs_std, obs_cov : optional
-        Instead of ``observe``: ``y = h(x) + N(0, R)`` with ``R = diag(obs_std**2)`` or ``obs_cov``;
-        ``observe`` and ``log_likelihood`` are derived, and the Kalman filters use ``h`` and ``R``.
+        Instead of ``observe``: ``y = h(x) + N(0, R)``, ``R = diag(obs_std**2)`` or ``obs_cov``.
     state_positions, obs_positions, period : optional
-        Where the coordinates and observations sit (and a periodic domain's length), for localisation.
+        Positions of the coordinates and observations, a periodic length: for localisation.
     transition_truth, sample_truth_initial, n_steps, name : optional
         Other dynamics for the truth, its initial state, the default horizon and a label.
 

@@ -64,10 +64,8 @@ class Lorenz63(AdditiveGaussianObservation):
 
     Parameters
     ----------
-    scheme : {"rk4", "euler"}
-        Integrator of the flow.
-    substeps, dt : int, float
-        Integrator steps of ``dt`` per analysis interval.
+    scheme, substeps, dt : {"rk4", "euler"}, int, float
+        The integrator and its ``substeps`` steps of ``dt`` per analysis interval.
     sigma, rho, beta : float
         The parameters of the vector field.
     state_std, obs_std, initial_std : float

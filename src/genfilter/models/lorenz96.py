@@ -55,16 +55,12 @@ def _observed_indices(observed, n: int) -> np.ndarray:
 
 
 class Lorenz96(AdditiveGaussianObservation):
-    """Lorenz-96 on a ring of ``dim`` coordinates with declared additive Gaussian observations.
-
-    The defaults are the set-up of Sakov & Oke (2008) described in the module docstring.
+    """Lorenz-96 with additive Gaussian observations; the defaults are Sakov & Oke's (2008) set-up.
 
     Parameters
     ----------
-    dim : int
-        Number of coordinates n (>= 4).
-    forcing : float
-        The forcing F.
+    dim, forcing : int, float
+        Number of coordinates n and the forcing F.
     dt, substeps : float, int
         RK4 steps of ``dt`` per observation interval.
     state_std : float
