@@ -26,9 +26,22 @@ def passive_openmp() -> bool:
 
 
 def resolve_device(device: str | None) -> str:
-    """'cpu', 'cuda', 'cuda:K' or 'auto' (CUDA when available) -> a torch device string.
+    """Check a device name and resolve ``"auto"``, before any expensive work.
 
-    A CUDA device without a GPU raises ``ValueError`` at once (before any expensive work).
+    Parameters
+    ----------
+    device : str or None
+        ``"cpu"``, ``"cuda"``, ``"cuda:K"`` or ``"auto"`` (None: auto, CUDA when available).
+
+    Returns
+    -------
+    str
+        A torch device string.
+
+    Raises
+    ------
+    ValueError
+        An unknown name, or a CUDA device that is not present.
     """
     import torch
 

@@ -34,58 +34,106 @@ _transition, _observe = checked_transition, checked_observe
 
 
 def streams(seed: int) -> dict[str, np.random.Generator]:
-    """The independent random streams of a run with ``seed``."""
+    """The independent random streams of a run with ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+
+    Returns
+    -------
+    dict of str to numpy.random.Generator
+        ``truth`` (truth and observations), ``ensemble`` (initial ensemble and forecast noise),
+        ``floor`` (the floor's reference draws) and ``spare``.
+    """
     ss = np.random.SeedSequence(seed).spawn(4)
     return dict(zip(("truth", "ensemble", "floor", "spare"), (np.random.default_rng(s) for s in ss)))
 
 
 def simulate_observations(model: StateSpaceModel, n_steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The truth (n_steps+1, n) and observations (n_steps, m) that ``run`` uses for ``seed``."""
+    """The truth and observations that :func:`run` scores on for ``seed``.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    n_steps, seed : int
+
+    Returns
+    -------
+    truth : numpy.ndarray
+        Shape (n_steps+1, n).
+    observations : numpy.ndarray
+        Shape (n_steps, m).
+    """
     return model.simulate_truth(n_steps, streams(seed)["truth"])
 
 
 # -- assimilating a given series ----------------------------------------------------------------------
 @dataclass
 class AssimilationResult:
-    """The filter's ensembles for a series of observations; index 0 is the initial time.
+    """What :func:`assimilate` returns: the filter's ensembles for a series of T observations.
 
-    ``particles`` (T+1, N, n) with ``keep="all"`` (else None); ``last`` (N, n) always; ``mean`` and
-    ``std`` (T+1, n) the ensemble mean and per-coordinate spread; ``forecasts`` (T, N, n) on request;
-    ``assimilated`` (T,) False where the observation row was missing (NaN: forecast only);
-    ``seconds`` (T,) wall seconds of each analysis (NaN where none); ``info`` the filter's
-    diagnostics per step; ``spread`` and ``spread_forecast`` (T,) the root mean ensemble variance
-    of each analysis and forecast; ``rmse`` and ``rmse_forecast`` (T,) of the analysis and forecast
-    means against ``truth`` when one was given; ``weights`` the last ensemble's weights (a particle
-    filter that has not resampled) or None. :meth:`statistics` gives their time averages.
+    Index 0 of the (T+1)-long arrays is the initial time; :meth:`statistics` gives the time averages.
     """
 
     observations: np.ndarray
+    """(T, m) the observations, NaN rows for steps without data."""
     mean: np.ndarray
+    """(T+1, n) the ensemble mean."""
     std: np.ndarray
+    """(T+1, n) the per-coordinate ensemble spread."""
     seconds: np.ndarray
+    """(T,) wall seconds of each analysis (NaN where none)."""
     assimilated: np.ndarray
+    """(T,) False where the observation row was missing (forecast only)."""
     last: np.ndarray
+    """(N, n) the last ensemble."""
     particles: np.ndarray | None = None
+    """(T+1, N, n) every ensemble with ``keep="all"``, else None."""
     forecasts: np.ndarray | None = None
+    """(T, N, n) the forecast ensembles, on request."""
     info: list = field(default_factory=list)
+    """The filter's diagnostics, one dict per step."""
     rmse: np.ndarray | None = None
+    """(T,) RMSE of the analysis mean against the truth, when one was given."""
     rmse_forecast: np.ndarray | None = None
+    """(T,) RMSE of the forecast mean, when a truth was given."""
     spread: np.ndarray | None = None
+    """(T,) root mean ensemble variance of each analysis."""
     spread_forecast: np.ndarray | None = None
+    """(T,) the same of each forecast."""
     weights: np.ndarray | None = None
+    """The last ensemble's weights (a particle filter that has not resampled), or None."""
     filter: str = ""
+    """The filter's name."""
     model: str = ""
+    """The model's name."""
     reference: Any = None
-    error: np.ndarray | None = None   # aa-SW2 per step when reference=True
+    """The reference posterior with ``reference=True``, else None."""
+    error: np.ndarray | None = None
+    """(T,) aa-SW2 of each analysis against the reference, with ``reference=True``."""
 
     @property
     def n_steps(self) -> int:
+        """The number T of observation times."""
         return len(self.observations)
 
     def statistics(self, burn_in: int = 0) -> dict[str, dict]:
-        """Time averages after ``burn_in`` steps (:func:`genfilter.metrics.time_average`, with an
-        autocorrelation-corrected 95 % interval) of ``rmse.a``, ``rmse.f``, ``spread.a``, ``spread.f``
-        (the RMSEs where a truth was given), as the data-assimilation literature reports them."""
+        """Time averages of the analysis and forecast RMSE and spread, as the data-assimilation
+        literature reports them.
+
+        Parameters
+        ----------
+        burn_in : int
+            Steps left out at the start.
+
+        Returns
+        -------
+        dict of str to dict
+            ``rmse.a``, ``rmse.f`` (where a truth was given), ``spread.a``, ``spread.f``, each the
+            :meth:`~genfilter.metrics.TimeAverage.as_dict` of :func:`~genfilter.metrics.time_average`
+            (mean and autocorrelation-corrected 95 % interval).
+        """
         series = {"rmse.a": self.rmse, "rmse.f": self.rmse_forecast, "spread.a": self.spread,
                   "spread.f": self.spread_forecast}
         return {k: time_average(v, burn_in).as_dict() for k, v in series.items() if v is not None}
@@ -213,15 +261,41 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
                x0=None, keep: str = "all", forecasts: bool = False, truth=None, reference: Any = False,
                reference_size: int | None = None, progress: Callable[[int, int], None] | None = None
                ) -> AssimilationResult:
-    """Filter a given series ``observations`` (T, m) with ``flt``: no truth needed.
+    """Filter a given series of observations with ``flt``: no truth needed. The filter is reset first.
 
-    A row of NaN is a step without data (forecast only). ``x0`` is an initial ensemble (N, n), or
-    None to draw ``n_particles`` from the model's initial law. ``keep``: "all" ensembles, only
-    "moments" (mean and std per step: for long series) or the "last" ensemble. ``truth``
-    (T+1, n) adds RMSE per step; ``reference=True`` computes the reference posterior of these
-    observations (needs a likelihood; missing rows are not supported there) and adds aa-SW2 per
-    step. For the same ``seed`` the ensembles equal those of :func:`run` on the observations it
-    simulated. The filter is reset first.
+    For the same ``seed`` the ensembles equal those of :func:`run` on the observations it simulated.
+
+    Parameters
+    ----------
+    model, flt : StateSpaceModel, Filter
+    observations : array_like
+        Shape (T, m); a row of NaN is a step without data (forecast only).
+    n_particles, seed : int
+        Ensemble size (ignored when ``x0`` is given) and seed of the ensemble's randomness.
+    x0 : array_like, optional
+        An initial ensemble (N, n); None draws one from the model's initial law.
+    keep : {"all", "moments", "last"}
+        Keep every ensemble, only mean and std per step (long series) or the last ensemble.
+    forecasts : bool
+        Also keep the forecast ensembles.
+    truth : array_like, optional
+        (T+1, n): adds the RMSE per step.
+    reference, reference_size : bool or Reference, int
+        True computes the reference posterior (every row present; a likelihood) and adds aa-SW2.
+    progress : callable, optional
+        ``progress(step, n_steps)`` after each analysis.
+
+    Returns
+    -------
+    AssimilationResult
+
+    Raises
+    ------
+    ValueError
+        A bad argument, or a model or filter that cannot run together.
+    genfilter.errors.GenfilterError
+        A model function's output was wrong (``ModelOutputError``) or the filter failed
+        (``NonFiniteError``, ``InversionError``, ``IntegrationError``).
     """
     if keep not in KEEP:
         raise ValueError(f"keep must be one of {', '.join(KEEP)}, got {keep!r}")
@@ -259,29 +333,51 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
 # -- a scored benchmark run ---------------------------------------------------------------------------
 @dataclass
 class RunResult:
-    """Per-step figures of one run; index 0 of ``particles`` and ``truth`` is the initial time."""
+    """What :func:`run` returns: the per-step figures of one scored run of T analysis steps.
+
+    Index 0 of ``particles`` and ``truth`` is the initial time.
+    """
 
     filter: str
+    """The filter's name."""
     model: str
+    """The model's name."""
     n_particles: int
+    """The ensemble size N."""
     seed: int
-    error: np.ndarray            # (n_steps,) aa-SW2 of the analysis vs the reference
-    floor: np.ndarray            # (n_steps,) sampling floor at this N
-    seconds: np.ndarray          # (n_steps,) wall seconds of each analysis step
-    rmse: np.ndarray             # (n_steps,) RMSE of the analysis mean vs the truth
-    spread: np.ndarray           # (n_steps,) ensemble spread
-    truth: np.ndarray            # (n_steps + 1, n)
-    observations: np.ndarray     # (n_steps, m)
-    particles: np.ndarray | None = None   # (n_steps + 1, N, n)
-    reference: Any = None        # genfilter.reference.Reference
+    """The run's seed."""
+    error: np.ndarray
+    """(T,) aa-SW2 of each analysis against the reference (NaN without one)."""
+    floor: np.ndarray
+    """(T,) the sampling floor at this N."""
+    seconds: np.ndarray
+    """(T,) wall seconds of each analysis step (the first includes the spin-up)."""
+    rmse: np.ndarray
+    """(T,) RMSE of the analysis mean against the truth."""
+    spread: np.ndarray
+    """(T,) the ensemble spread."""
+    truth: np.ndarray
+    """(T+1, n) the true states."""
+    observations: np.ndarray
+    """(T, m) the observations."""
+    particles: np.ndarray | None = None
+    """(T+1, N, n) every ensemble, with ``keep_particles=True``."""
+    reference: Any = None
+    """The :class:`~genfilter.reference.Reference` scored against, or None."""
     info: dict = field(default_factory=dict)
-    paper_error: np.ndarray | None = None   # (n_steps,) the paper code's protocol (see paper_protocol)
+    """The filter, model, device, prior, the reference's method and size, the filter's per-step diagnostics."""
+    paper_error: np.ndarray | None = None
+    """(T,) aa-SW2 under the paper code's protocol (2000 reference draws as the reference)."""
     paper_floor: np.ndarray | None = None
-    crossings: np.ndarray | None = None      # (n_steps,) metrics.analysis_crossings, where the model has modes
-    mode_weight_error: np.ndarray | None = None  # (n_steps,) metrics.mode_weight_error, modes and a reference
+    """(T,) the floor under the paper code's protocol."""
+    crossings: np.ndarray | None = None
+    """(T,) :func:`~genfilter.metrics.analysis_crossings`, where the model names mode coordinates."""
+    mode_weight_error: np.ndarray | None = None
+    """(T,) :func:`~genfilter.metrics.mode_weight_error`, where the model has modes and a reference."""
 
     @property
     def spinup_seconds(self) -> float:
+        """Seconds of the first analysis step, which trains the learned filters from scratch."""
         return float(self.seconds[0])
 
     @property
@@ -290,7 +386,14 @@ class RunResult:
         return float(np.mean(self.seconds[1:])) if len(self.seconds) > 1 else float("nan")
 
     def summary(self) -> dict[str, Any]:
-        """Scalar figures of the run (JSON-ready)."""
+        """The scalar figures of the run: per-step figures averaged over the steps.
+
+        Returns
+        -------
+        dict
+            JSON-ready: identity, error, floor, their ratio, RMSE, spread, seconds (and the paper
+            protocol's figures and the mode-weight error where computed).
+        """
         out = {"filter": self.filter, "model": self.model, "n_particles": self.n_particles, "seed": self.seed,
                "n_steps": len(self.error), "error": float(np.mean(self.error)),
                "floor": float(np.mean(self.floor)), "ratio": float(np.mean(self.error) / np.mean(self.floor)),
@@ -304,8 +407,13 @@ class RunResult:
         return out
 
     def to_record(self) -> dict[str, Any]:
-        """Identity, ``summary`` (the scalars of :meth:`summary`) and the per-step arrays as lists;
-        everything but the particles and the reference."""
+        """The run as a JSON-ready record: everything but the particles and the reference.
+
+        Returns
+        -------
+        dict
+            Identity, ``summary`` (the scalars of :meth:`summary`), the per-step arrays as lists, ``info``.
+        """
         summ = self.summary()
         rec = {k: summ[k] for k in ("filter", "model", "n_particles", "seed", "n_steps")}
         rec["summary"] = {k: v for k, v in summ.items() if k not in rec}
@@ -325,19 +433,38 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
         seed: int = 0, *, reference: Any = True, reference_size: int | None = None, cache: bool = True,
         keep_particles: bool = True, progress: Callable[[int, int], None] | None = None,
         prior: str = "filter") -> RunResult:
-    """Run ``flt`` on ``model`` for ``n_steps`` analysis steps and score it against the reference.
+    """Simulate a truth and its observations, filter them with ``flt`` and score every analysis
+    against the reference posterior, under this code's protocol and the paper code's
+    ([Metric, reference and floor](../../guide/metric.md#two-protocols)). The filter is reset first.
 
-    ``reference``: True (compute or load from the cache), a precomputed
-    :class:`genfilter.reference.Reference` for these observations, or False (no error/floor:
-    NaN). ``progress(step, n_steps)`` is called after each analysis step. The filter is reset
-    first, so a run always starts with a spin-up. Besides our protocol (aa-SW2 to the whole
-    reference, floor of N reference draws) each step is also scored under the paper code's
-    (``paper_error``/``paper_floor``: 2000 reference draws as the reference, N further draws).
+    Parameters
+    ----------
+    model, flt : StateSpaceModel, Filter
+    n_particles, n_steps, seed : int
+        Ensemble size N, analysis steps (None: the model's default) and the seed of every stream.
+    reference : bool or Reference
+        True computes the reference (or loads it from the cache), a precomputed one is used as is,
+        False scores nothing (error and floor NaN).
+    reference_size, cache : int, bool
+        The reference's size (None: the model's default) and whether to use the on-disk cache.
+    keep_particles : bool
+        Keep every ensemble in ``particles``.
+    progress : callable, optional
+        ``progress(step, n_steps)`` after each analysis.
+    prior : {"filter", "reference"}
+        ``"reference"`` draws each forecast from the reference's previous analysis, which scores the
+        analysis map alone ([Other diagnostics](../../guide/metric.md#other-diagnostics)).
 
-    ``prior="reference"`` is a diagnostic: every forecast starts from ``n_particles`` fresh joint
-    draws of the *reference* analysis at the previous step (the initial law at the first), so the
-    error measures the analysis map alone, without the compounding of the filter's own past errors
-    through its forecast ensemble (``"filter"``, the default, is the ordinary cycle).
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    ValueError
+        A bad argument, a model and filter that cannot run together, or a run too large for memory.
+    genfilter.errors.GenfilterError
+        A wrong model output, a failed filter, or an analysis that diverged (``DivergenceError``).
     """
     n_particles, seed = _check_common(model, flt, n_particles, seed)
     n_steps = check_int(model.n_steps if n_steps is None else n_steps, "n_steps", lo=1)
@@ -421,7 +548,13 @@ def available_memory() -> float:
 
 
 def check_memory(model, n_particles: int, n_steps: int, keep_particles: bool, reference_size: int) -> None:
-    """Refuse up front a run whose arrays cannot fit in memory (instead of failing deep inside)."""
+    """Refuse up front a run whose arrays cannot fit in memory (instead of failing deep inside).
+
+    Raises
+    ------
+    ValueError
+        The estimate exceeds 80 % of the memory available.
+    """
     n = model.dim_x
     need = 8.0 * n_particles * n * (4 + ((n_steps + 1) if keep_particles else 0))   # ensembles + temporaries
     need += 8.0 * n_steps * n * (10_000 + 4_000 + n)                                # reference summaries

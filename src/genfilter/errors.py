@@ -39,4 +39,4 @@ class ModelOutputError(GenfilterError, ValueError):
 class ExtrapolationWarning(UserWarning):
     """The realised observation lies outside the range of the simulated observations that a learned
     filter was trained on: its map is then an extrapolation, and some filters barely follow the
-    observation there (README, *Python API*)."""
+    observation there ([Numerics, devices and errors](../../guide/numerics.md#errors))."""

@@ -22,8 +22,25 @@ def _as_2d(a, what):
 def w2_per_coordinate(x, ref, ref_weights=None, x_weights=None) -> np.ndarray:
     """Exact 1-D W2 between the marginals of two (weighted) empirical measures, per coordinate.
 
-    Uses POT's ``wasserstein_1d`` (quantile-function formula, exact for empirical measures of any
-    sizes), which returns W2^2; the square root is taken here.
+    Uses POT's ``wasserstein_1d`` (the quantile-function formula, exact for empirical measures of
+    any sizes).
+
+    Parameters
+    ----------
+    x, ref : array_like
+        The two ensembles, shapes (N, n) and (M, n).
+    ref_weights, x_weights : array_like, optional
+        Non-negative weights of the rows (normalised here); None weighs them equally.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (n,): W2 of each coordinate.
+
+    Raises
+    ------
+    ValueError
+        Different numbers of coordinates, or weights of the wrong size, negative or summing to 0.
     """
     import ot
 
@@ -44,20 +61,62 @@ def w2_per_coordinate(x, ref, ref_weights=None, x_weights=None) -> np.ndarray:
 
 
 def aa_sw2(x, ref, ref_weights=None, x_weights=None) -> float:
-    """Axis-aligned sliced W2: the mean over coordinates of the exact 1-D W2 (paper ``eq:aasw2``);
-    either ensemble may be weighted (a particle filter that has not resampled)."""
+    """Axis-aligned sliced W2 (paper ``eq:aasw2``): the mean over coordinates of the exact 1-D W2.
+
+    Parameters
+    ----------
+    x, ref : array_like
+        The ensemble and the reference (a sample or a quantile grid), shapes (N, n) and (M, n).
+    ref_weights, x_weights : array_like, optional
+        Weights of the rows, e.g. of a particle filter that has not resampled.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        As :func:`w2_per_coordinate`.
+    """
     return float(np.mean(w2_per_coordinate(x, ref, ref_weights, x_weights)))
 
 
 def rmse(x, truth, weights=None) -> float:
-    """Root-mean-square error of the (weighted) ensemble mean against the true state."""
+    """Root-mean-square error of the (weighted) ensemble mean against the true state.
+
+    Parameters
+    ----------
+    x : array_like
+        The ensemble, shape (N, n).
+    truth : array_like
+        The true state, shape (n,).
+    weights : array_like, optional
+        Normalised weights of the rows.
+
+    Returns
+    -------
+    float
+    """
     x = _as_2d(x, "x")
     mean = x.mean(axis=0) if weights is None else np.asarray(weights, dtype=float) @ x
     return float(np.sqrt(np.mean((mean - np.asarray(truth, dtype=float)) ** 2)))
 
 
 def spread(x, weights=None) -> float:
-    """Root of the mean ensemble variance over coordinates (weighted: the weighted variance)."""
+    """Root of the mean ensemble variance over coordinates (weighted: the unbiased weighted variance).
+
+    Parameters
+    ----------
+    x : array_like
+        The ensemble, shape (N, n).
+    weights : array_like, optional
+        Normalised weights of the rows.
+
+    Returns
+    -------
+    float
+    """
     x = _as_2d(x, "x")
     if weights is None:
         return float(np.sqrt(np.mean(x.var(axis=0, ddof=1))))
@@ -116,9 +175,22 @@ def _analyses(a, ndim: int, shape: str, what: str) -> np.ndarray:
 def mode_switching(particles, coords) -> np.ndarray:
     """Fraction of (particle, coordinate) pairs that change sign between consecutive analyses.
 
-    ``particles``: (T+1, N, n), index 0 the initial ensemble; ``coords``: indices whose sign tells
-    a particle's mode (a model's ``mode_coordinates``). Returns (T-1,): entry t-1 compares analysis
-    t with analysis t+1, particle i with particle i.
+    Parameters
+    ----------
+    particles : array_like
+        Shape (T+1, N, n), index 0 the initial ensemble.
+    coords : int or sequence of int
+        The coordinates whose sign tells a particle's mode (a model's ``mode_coordinates``).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (T-1,): entry t-1 compares analysis t with analysis t+1, particle i with particle i.
+
+    Raises
+    ------
+    ValueError
+        A wrong shape, fewer than two analyses, non-finite values or bad ``coords``.
     """
     x = _analyses(particles, 3, "(T+1, N, n)", "particles")
     ks = _coords(coords, x.shape[2], "mode_switching")
@@ -129,10 +201,26 @@ def mode_switching(particles, coords) -> np.ndarray:
 def path_crossings(particles, coords) -> np.ndarray:
     """Fraction of neighbouring particle paths that cross between consecutive analyses.
 
-    For each coordinate in ``coords`` and each pair of consecutive analyses t, t+1, particles are
-    sorted by their value at t (stable sort: ties keep index order); a neighbouring pair (i, j) in
-    that order, x_t[i] <= x_t[j], has crossed if x_{t+1}[i] > x_{t+1}[j]. The fraction of the N-1
-    pairs that crossed, averaged over ``coords``. Returns (T-1,); needs N >= 2.
+    For each coordinate and each pair of analyses t, t+1, the particles are sorted by their value at
+    t (stable sort); a neighbouring pair (i, j), x_t[i] <= x_t[j], has crossed if x_{t+1}[i] >
+    x_{t+1}[j]. The fraction of the N-1 pairs that crossed, averaged over ``coords``.
+
+    Parameters
+    ----------
+    particles : array_like
+        Shape (T+1, N, n), index 0 the initial ensemble; N >= 2.
+    coords : int or sequence of int
+        The coordinates to sort by.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (T-1,), indexed as :func:`mode_switching`.
+
+    Raises
+    ------
+    ValueError
+        As :func:`mode_switching`, or fewer than two particles.
     """
     x = _analyses(particles, 3, "(T+1, N, n)", "particles")
     ks = _coords(coords, x.shape[2], "path_crossings")
@@ -148,13 +236,27 @@ def path_crossings(particles, coords) -> np.ndarray:
 
 
 def analysis_crossings(forecast, analysis, coords) -> float:
-    """Fraction of neighbouring forecast particles (in the order of each coordinate of ``coords``)
-    whose order the analysis reverses: 0 for a map that is monotone in those coordinates (as an
-    optimal-transport or Knothe-Rosenblatt map is), about 0.5 for one that scrambles them.
+    """Fraction of neighbouring forecast particles whose order the analysis reverses.
 
-    This is the analysis's own share of the criss-crossing of particle paths; crossings between
-    consecutive analyses (:func:`path_crossings`) also count the forecast noise, which at large N
-    reorders neighbours whatever the filter does.
+    0 for a map monotone in ``coords`` (as an optimal-transport or Knothe-Rosenblatt map is), about
+    0.5 for one that scrambles them: the analysis's own share of the criss-crossing of paths, which
+    :func:`path_crossings` mixes with the forecast noise.
+
+    Parameters
+    ----------
+    forecast, analysis : array_like
+        The ensembles before and after one analysis, shape (N, n), N >= 2.
+    coords : int or sequence of int
+        The coordinates to sort by.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        Ensembles of different shapes, fewer than two particles or bad ``coords``.
     """
     f, a = _as_2d(forecast, "forecast"), _as_2d(analysis, "analysis")
     if f.shape != a.shape or len(f) < 2:
@@ -168,14 +270,29 @@ def analysis_crossings(forecast, analysis, coords) -> float:
 
 
 def mode_weight_error(x, ref, coords) -> float:
-    """Mean over ``coords`` of |share of the particles with ``x_k >= 0`` − the reference's share|.
+    """How wrongly an ensemble weighs the two sign modes of each coordinate of ``coords``.
 
-    ``x``: (N, n) analysis; ``ref``: (M, n) reference sample or quantile grid (the share is the
-    fraction of its rows at or above zero, so a quantile grid at midpoints gives its CDF). It
-    measures how well an ensemble weighs the two modes of each coordinate, which aa-SW2 mixes with
-    the modes' shapes: a filter that keeps both modes but at the wrong weights scores 0.5 at worst
-    (all particles in one mode of an even posterior), one that weighs them right scores 0 up to the
-    sampling noise of N particles, about 0.4 / √N for an even split.
+    The mean over ``coords`` of |share of the particles with ``x_k >= 0`` − the reference's share|:
+    0 up to the sampling noise (:func:`mode_weight_noise`) for the right weights, 0.5 at worst (every
+    particle in one mode of an even posterior). aa-SW2 mixes the weights with the modes' shapes.
+
+    Parameters
+    ----------
+    x : array_like
+        The analysis ensemble, shape (N, n).
+    ref : array_like
+        A reference sample or quantile grid (M, n) (a midpoint grid gives the reference's CDF).
+    coords : int or sequence of int
+        The coordinates whose sign tells the mode.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        Different numbers of coordinates or bad ``coords``.
     """
     a, r = _as_2d(x, "x"), _as_2d(ref, "ref")
     if a.shape[1] != r.shape[1]:
@@ -185,15 +302,44 @@ def mode_weight_error(x, ref, coords) -> float:
 
 
 def mode_weight_noise(n_particles: int) -> float:
-    """The mode-weight error that sampling alone gives N particles of an even two-mode law:
-    E|p̂ − ½| = ½ √(2/π) / √N ≈ 0.4 / √N (0.013 at N = 10³), the level a right filter sits at."""
+    """The mode-weight error that sampling alone gives N particles of an even two-mode law.
+
+    E|p̂ − ½| = ½ √(2/π) / √N ≈ 0.4 / √N (0.013 at N = 10³): the level a right filter sits at.
+
+    Parameters
+    ----------
+    n_particles : int
+        The ensemble size N.
+
+    Returns
+    -------
+    float
+    """
     return 0.4 / float(np.sqrt(n_particles))
 
 
 def truth_switching(truth, coords) -> np.ndarray:
-    """Fraction of ``coords`` whose sign changes between consecutive analysis times of the true
-    trajectory ``truth`` (T+1, n), index 0 the initial time. Returns (T-1,), indexed as
-    :func:`mode_switching`: the switching a filter's particles need to follow the truth."""
+    """Fraction of ``coords`` whose sign changes between consecutive times of the true trajectory.
+
+    The switching a filter's particles need to follow the truth.
+
+    Parameters
+    ----------
+    truth : array_like
+        Shape (T+1, n), index 0 the initial time.
+    coords : int or sequence of int
+        The coordinates whose sign tells the mode.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (T-1,), indexed as :func:`mode_switching`.
+
+    Raises
+    ------
+    ValueError
+        A wrong shape, fewer than two analyses, non-finite values or bad ``coords``.
+    """
     x = _analyses(truth, 2, "(T+1, n)", "truth")
     ks = _coords(coords, x.shape[1], "truth_switching")
     side = x[:, ks] < 0
@@ -203,12 +349,24 @@ def truth_switching(truth, coords) -> np.ndarray:
 # -- long-run statistics, as the data-assimilation literature reports them ------------------------------
 @dataclass(frozen=True)
 class TimeAverage:
-    """The time average of a per-step series after a burn-in, with a confidence interval that
-    accounts for the series' autocorrelation.
+    """The time average of a per-step series after a burn-in, with an autocorrelation-aware interval.
 
-    ``ci`` is the half-width of the ``level`` interval; ``n_eff`` the effective number of
-    independent values, ``n (1 - rho) / (1 + rho)`` for the lag-1 autocorrelation ``rho``
-    (an AR(1) model of the series, the correction DAPPER's averages make too).
+    Made by :func:`time_average`. The effective number of independent values is
+    ``n (1 - rho) / (1 + rho)`` for the lag-1 autocorrelation ``rho`` (an AR(1) model of the series,
+    the correction DAPPER's averages make too).
+
+    Parameters
+    ----------
+    mean : float
+        The average.
+    ci : float
+        Half-width of the ``level`` confidence interval.
+    n, n_eff : int, float
+        The number of values averaged and the effective number of independent ones.
+    autocorr : float
+        The lag-1 autocorrelation, clipped to [0, 0.999].
+    level : float
+        The interval's confidence level.
     """
 
     mean: float
@@ -219,6 +377,12 @@ class TimeAverage:
     level: float = 0.95
 
     def as_dict(self) -> dict:
+        """The fields as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+        """
         return {"mean": self.mean, "ci": self.ci, "n": self.n, "n_eff": self.n_eff, "autocorr": self.autocorr,
                 "level": self.level}
 
@@ -227,7 +391,20 @@ class TimeAverage:
 
 
 def time_average(series, burn_in: int = 0, level: float = 0.95) -> TimeAverage:
-    """:class:`TimeAverage` of ``series[burn_in:]`` (NaN entries, e.g. steps without data, are dropped).
+    """The time average of ``series[burn_in:]``; NaN entries (e.g. steps without data) are dropped.
+
+    Parameters
+    ----------
+    series : array_like
+        One value per step.
+    burn_in : int
+        Steps left out at the start.
+    level : float
+        Confidence level of the interval, in (0, 1).
+
+    Returns
+    -------
+    TimeAverage
 
     Raises
     ------

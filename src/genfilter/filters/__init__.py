@@ -12,9 +12,9 @@ from typing import Any
 
 from .._torch import resolve_device
 from ..errors import DivergenceError, ExtrapolationWarning, InversionError, NonFiniteError
-from .base import Filter
+from .base import Filter, FilterParams
 
-__all__ = ["Filter", "NonFiniteError", "InversionError", "DivergenceError", "ExtrapolationWarning", "make", "register",
+__all__ = ["Filter", "FilterParams", "NonFiniteError", "InversionError", "DivergenceError", "ExtrapolationWarning", "make", "register",
            "available", "get_class", "resolve_device"]
 
 _REGISTRY: dict[str, Any] = {
@@ -32,7 +32,20 @@ _REGISTRY: dict[str, Any] = {
 
 
 def register(name: str, cls: type[Filter]) -> None:
-    """Make a filter class reachable as ``make(name, ...)``."""
+    """Make a filter class reachable as ``make(name, ...)`` (and by the CLI in the same process).
+
+    Parameters
+    ----------
+    name : str
+        The filter's name (an existing name is replaced).
+    cls : type
+        A :class:`Filter` subclass.
+
+    Raises
+    ------
+    TypeError
+        ``cls`` is not a :class:`Filter` subclass.
+    """
     if not (isinstance(cls, type) and issubclass(cls, Filter)):
         raise TypeError("register() needs a Filter subclass")
     _REGISTRY[name] = cls
@@ -53,7 +66,13 @@ def _load(name: str) -> type[Filter] | None:
 
 
 def available() -> list[str]:
-    """Names of the filters that can be made, in the paper's order."""
+    """The names of the filters that can be made.
+
+    Returns
+    -------
+    list of str
+        In the registry's order: the baselines, then the paper's filters, then registered ones.
+    """
     return [n for n in _REGISTRY if _load(n) is not None]
 
 
@@ -81,8 +100,30 @@ def get_class(name: str) -> type[Filter]:
 
 
 def make(name: str, *, device: str = "cpu", seed: int = 0, preset: str | None = None, **overrides: Any) -> Filter:
-    """Build a filter. ``preset`` loads shipped or tuned hyper-parameters (``genfilter.presets``);
-    ``overrides`` set any hyper-parameter; unknown names or bad values raise ``ValueError``."""
+    """Build a filter by name.
+
+    Parameters
+    ----------
+    name : str
+        A name from :func:`available`.
+    device : str
+        ``"cpu"``, ``"cuda"``, ``"cuda:K"`` or ``"auto"``.
+    seed : int
+        Fixes every random draw of the filter.
+    preset : str, optional
+        A shipped preset's name or a JSON file of tuned hyper-parameters.
+    **overrides
+        Any hyper-parameter of the filter's ``Params``, by name (they win over the preset).
+
+    Returns
+    -------
+    Filter
+
+    Raises
+    ------
+    ValueError
+        An unknown filter, preset, hyper-parameter or value; ``budget`` for a filter without one.
+    """
     cls = get_class(name)
     if "budget" in overrides and not cls.has_budget:
         raise ValueError(f"filter {name!r} has no online budget (budget applies to learned filters only)")

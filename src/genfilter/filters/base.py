@@ -28,7 +28,25 @@ DEFAULT_DIVERGENCE = 10.0
 
 @dataclass(frozen=True, kw_only=True)
 class FilterParams(Params):
-    """Settings every filter has: the divergence bound of :func:`divergence_check`."""
+    """Settings every filter has; a filter's own ``Params`` subclasses it (``owner`` names the filter).
+
+    Each setting is a :func:`genfilter.params.param` field with its range and a one-line doc, which
+    the CLI's ``--set`` and the filter pages of the user guide read.
+
+    Parameters
+    ----------
+    divergence : float
+        The bound of :func:`divergence_check`, in forecast std (0: off).
+    inflation : float
+        Multiplicative inflation of the forecast anomalies (1: none).
+    additive_inflation : float
+        Std of Gaussian noise added to every forecast coordinate (0: none).
+
+    Raises
+    ------
+    ValueError
+        A value outside its range or of the wrong type.
+    """
 
     divergence: float = param(DEFAULT_DIVERGENCE, lo=0.0, hi=1e9,
                               doc="DivergenceError when an analysis particle lies beyond the forecast range by "
@@ -43,11 +61,25 @@ class FilterParams(Params):
 
 
 def divergence_check(x_forecast: np.ndarray, x_analysis: np.ndarray, factor: float, where: str) -> None:
-    """Raise :class:`DivergenceError` if any analysis coordinate lies outside
-    ``[min - factor * std, max + factor * std]`` of the forecast's coordinate.
+    """Refuse an analysis that left the range of its forecast by far.
 
-    A posterior lies inside its prior's support, so a learned map that sends particles there has
-    diverged even when the values are finite (seen: KRF at 10^6, FMF with lr = 1 at 10^5).
+    A posterior lies inside its prior's support, so a map that sends particles far outside it has
+    diverged even when the values are finite.
+
+    Parameters
+    ----------
+    x_forecast, x_analysis : numpy.ndarray
+        The ensembles before and after the analysis, shape (N, n).
+    factor : float
+        The allowed distance beyond ``[min, max]`` of each forecast coordinate, in forecast std
+        (0 or less: no check).
+    where : str
+        The filter and step, for the message.
+
+    Raises
+    ------
+    DivergenceError
+        Some analysis coordinate lies beyond ``factor`` forecast std outside the forecast range.
     """
     if factor <= 0:
         return
@@ -69,17 +101,34 @@ def _as_2d(a, what: str) -> np.ndarray:
 
 
 class Filter(abc.ABC):
-    """Base class of every filter. Subclasses set ``name`` and ``Params`` and implement ``_analysis``.
+    """Base class of every filter: subclasses set ``name`` and ``Params`` and implement ``_analysis``.
 
-    ``seed`` fixes every random draw of the filter (network initialisation, mini-batches,
-    perturbations, resampling): the same seed gives bit-identical results on the CPU.
+    ``requires_likelihood`` marks a filter that needs ``log_likelihood``; ``has_budget`` one to
+    which an online budget level (0, 1, 4, 16) applies; ``range_checked`` (default True) runs
+    :func:`divergence_check` on each analysis. The recipe is in the user guide,
+    [Add a filter](../../guide/filters/add.md).
+
+    Parameters
+    ----------
+    device : str
+        ``"cpu"``, ``"cuda"``, ``"cuda:K"`` or ``"auto"`` (see :func:`resolve_device`).
+    seed : int
+        Fixes every random draw of the filter: the same seed gives bit-identical results on the CPU.
+    params : FilterParams, optional
+        Settings to start from (a preset's); None starts from the defaults.
+    **overrides
+        Settings of ``Params`` by name.
+
+    Raises
+    ------
+    ValueError
+        A bad seed, device, or an unknown setting or value.
     """
 
     name: ClassVar[str]
     Params: ClassVar[type[FilterParams]]
     requires_likelihood: ClassVar[bool] = False
-    has_budget: ClassVar[bool] = False   # True where an online budget level (0, 1, 4, 16) applies
-    # the per-particle range check of divergence_check (off where the method's own update may leave the range)
+    has_budget: ClassVar[bool] = False
     range_checked: ClassVar[bool] = True
 
     def __init__(self, *, device: str = "cpu", seed: int = 0, params: Params | None = None,
@@ -102,8 +151,31 @@ class Filter(abc.ABC):
 
     def assimilate(self, x_forecast, y_simulated, y_observed,
                    log_likelihood: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """One analysis step: forecast particles (N, n) and their simulated observations (N, m),
-        the realised observation (m,) -> analysis particles (N, n)."""
+        """One analysis step: validate the inputs, count the step, call ``_analysis``, check its output.
+
+        Parameters
+        ----------
+        x_forecast : array_like
+            The forecast particles, shape (N, n).
+        y_simulated : array_like
+            Their simulated observations, shape (N, m) (or (N,) when m = 1).
+        y_observed : array_like
+            The realised observation, shape (m,).
+        log_likelihood : callable, optional
+            ``log_likelihood(y, x) -> (N,)``; required where ``requires_likelihood``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The analysis particles, shape (N, n).
+
+        Raises
+        ------
+        ValueError
+            Inputs of the wrong shape or non-finite, or a missing likelihood.
+        NonFiniteError, DivergenceError
+            The analysis contains NaN or inf, or left the forecast's range by far.
+        """
         x = _as_2d(x_forecast, "x_forecast")
         y_sim = np.asarray(y_simulated, dtype=np.float64)
         if y_sim.ndim == 1 and y_sim.shape[0] == x.shape[0]:  # scalar observations given as (N,)
@@ -132,11 +204,21 @@ class Filter(abc.ABC):
         return out
 
     def inflate(self, x_forecast: np.ndarray) -> np.ndarray:
-        """The forecast with this filter's inflation applied: anomalies scaled by ``inflation``, then
-        ``additive_inflation`` noise (from the filter's own random stream).
+        """Apply this filter's inflation to a forecast: anomalies scaled by ``inflation``, then
+        ``additive_inflation`` noise from the filter's own random stream.
 
         The cycle calls it before the forecast's observations are simulated, so each pair
         ``(x_i, y_i)`` stays a draw of the joint law of the inflated forecast.
+
+        Parameters
+        ----------
+        x_forecast : numpy.ndarray
+            Shape (N, n).
+
+        Returns
+        -------
+        numpy.ndarray
+            The inflated forecast (``x_forecast`` itself when there is no inflation).
         """
         rho = getattr(self.params, "inflation", 1.0)
         add = getattr(self.params, "additive_inflation", 0.0)
@@ -162,22 +244,56 @@ class Filter(abc.ABC):
 
     @classmethod
     def cannot_run(cls, structure: Structure) -> str | None:
-        """Why this filter cannot run on a model that declares ``structure``, or None where it can.
-        Every filter runs from simulated observations alone; the square-root filters need more."""
+        """Say why this filter cannot run on a model that declares ``structure``.
+
+        Every filter runs from simulated observations alone; the square-root filters need more.
+
+        Parameters
+        ----------
+        structure : genfilter.structure.Structure
+            What the model declares.
+
+        Returns
+        -------
+        str or None
+            The reason, or None where the filter can run.
+        """
         return None
 
     def declare(self, structure: Structure | None) -> None:
-        """Tell the filter what the model declares (``h`` and ``R``, positions): the cycle calls it
-        before the first step. Filters that cannot use a declaration ignore it."""
+        """Tell the filter what the model declares; the cycle calls it before the first step.
+
+        Parameters
+        ----------
+        structure : genfilter.structure.Structure or None
+            ``h`` and ``R``, positions; filters that cannot use them ignore them.
+        """
         self.structure = structure if structure is not None else Structure()
 
     def configure(self, dim_x: int, dim_y: int, n_particles: int) -> Params:
-        """Resolve settings that follow the problem's size (state dimension, observation dimension,
-        ensemble size); ``run`` calls it before the first step. The baselines have none: a no-op."""
+        """Resolve the settings that follow the problem's size; the cycle calls it before the first step.
+
+        The baselines have none: a no-op.
+
+        Parameters
+        ----------
+        dim_x, dim_y, n_particles : int
+            State dimension, observation dimension and ensemble size.
+
+        Returns
+        -------
+        FilterParams
+            The resolved settings (also kept as ``self.params``).
+        """
         return self.params
 
     def where(self) -> str:
-        """How messages name this filter."""
+        """How messages name this filter.
+
+        Returns
+        -------
+        str
+        """
         return f"filter {self.name!r}"
 
     def __repr__(self) -> str:
@@ -191,4 +307,19 @@ class Filter(abc.ABC):
     @abc.abstractmethod
     def _analysis(self, x: np.ndarray, y: np.ndarray, y_obs: np.ndarray,
                   log_likelihood: Callable | None) -> np.ndarray:
-        """Validated float64 inputs -> analysis ensemble of the same shape as ``x``."""
+        """The analysis itself, which a subclass implements.
+
+        Parameters
+        ----------
+        x, y : numpy.ndarray
+            Validated float64 forecast particles (N, n) and simulated observations (N, m).
+        y_obs : numpy.ndarray
+            The realised observation (m,).
+        log_likelihood : callable or None
+            As given to :meth:`assimilate`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The analysis ensemble, of the shape of ``x``.
+        """
