@@ -89,13 +89,30 @@ def _reference(plan: _Planned, memo: dict, emit: Callable):
 def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, workers: int = 1,
               threads: int | None = None, keep: bool = False, executor: str = "local",
               scheduler: str | None = None, progress: Callable[[Event], None] | None = None) -> list[dict[str, Any]]:
-    """Run ``specs``; return their records in spec order (stored ones read back, ``"skipped": True``).
+    """Run ``specs`` and return their records in spec order; runs that share a truth share one
+    reference, and those already in ``store`` come back with ``"skipped": True``.
 
-    ``keep=True`` adds the :class:`~genfilter.cycle.RunResult` (particles, reference)
-    under ``"result"`` of each new record (kept in memory, not stored). ``executor="local"`` runs in
-    this process (``workers=1``) or a pool of ``workers`` processes; ``"dask"`` submits to the Dask
-    cluster at ``scheduler`` (or a new LocalCluster of ``workers`` processes). ``threads``: PyTorch
-    threads of an in-process run; pool and Dask workers use ``threads or 1`` each.
+    Parameters
+    ----------
+    specs, store : sequence of RunSpec, ResultStore
+        The runs; where records are read from and written to (None: nothing is stored).
+    workers, threads : int
+        Worker processes; PyTorch threads of an in-process run (each worker uses ``threads or 1``).
+    keep : bool
+        Add each new run's :class:`~genfilter.RunResult` under ``"result"`` (in memory, not stored).
+    executor, scheduler : str
+        ``"local"`` (this process or a pool) or ``"dask"`` (the cluster at ``scheduler``, or a new one).
+    progress : callable, optional
+        Called with an :class:`Event` as runs start, step and finish.
+
+    Returns
+    -------
+    list of dict
+
+    Raises
+    ------
+    ValueError
+        A spec that cannot be built (named), a filter that cannot run on its model, a bad option.
     """
     from .._validate import check_int
 

@@ -15,13 +15,25 @@ STEP_ARRAYS = ("error", "floor", "seconds", "rmse", "spread", "paper_error", "pa
 
 
 def load(folder: str | os.PathLike, *, status: str | None = None, arrays: bool = True):
-    """One row per run record under ``folder/runs`` (or ``folder`` itself if it holds the JSON files).
+    """The run records of a folder as a pandas DataFrame, one row per record.
 
     Columns: the identity (hash, status, filter, model, n_particles, seed, n_steps, tag, prior,
     budget), the model's parameters (``model.<key>``), every summary figure (error, floor, ratio,
-    paper_ratio, online_seconds, …), the failure reason; with ``arrays=True`` the per-step arrays
-    as NumPy arrays in columns ``<name>_steps`` (``error_steps``, ``floor_steps``, …). Unreadable
-    files are skipped and listed in ``df.attrs["problems"]``.
+    paper_ratio, online_seconds, ...) and the failure reason. Unreadable files are skipped and
+    listed in ``df.attrs["problems"]``.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        A store's folder (its ``runs/``), or a folder of record files itself.
+    status : str, optional
+        Only records of this status; None for all.
+    arrays : bool
+        Add the per-step arrays as NumPy arrays in columns ``<name>_steps`` (``error_steps``, ...).
+
+    Returns
+    -------
+    pandas.DataFrame
     """
     import pandas as pd
 

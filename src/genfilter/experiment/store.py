@@ -30,9 +30,14 @@ def config_hash(config: dict[str, Any]) -> str:
 
 
 class ResultStore:
-    """A folder of run records ``<folder>/runs/<hash>.json``.
+    """A folder of run records ``<folder>/runs/<hash>.json``, written atomically.
 
     ``problems`` lists ``(path, reason)`` for every unreadable or foreign file met while reading.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The store's folder (created on the first write).
     """
 
     def __init__(self, folder: str | os.PathLike) -> None:
@@ -41,10 +46,30 @@ class ResultStore:
         self.problems: list[tuple[Path, str]] = []
 
     def path(self, key: str) -> Path:
+        """The file of the record with hash ``key``.
+
+        Parameters
+        ----------
+        key : str
+
+        Returns
+        -------
+        pathlib.Path
+        """
         return self.runs / f"{key}.json"
 
     def read(self, path: Path) -> dict[str, Any] | None:
-        """The record in ``path``, or None (and an entry in ``problems``) if it is not one of ours."""
+        """Read one record file.
+
+        Parameters
+        ----------
+        path : pathlib.Path
+
+        Returns
+        -------
+        dict or None
+            The record, or None (and an entry in ``problems``) if the file is not one of ours.
+        """
         try:
             rec = json.loads(Path(path).read_text())
         except (OSError, ValueError) as exc:
@@ -61,16 +86,47 @@ class ResultStore:
             self.problems.append((Path(path), reason))
 
     def get(self, key: str) -> dict[str, Any] | None:
+        """The record with hash ``key``.
+
+        Parameters
+        ----------
+        key : str
+
+        Returns
+        -------
+        dict or None
+            None where there is none, or it cannot be read.
+        """
         p = self.path(key)
         return self.read(p) if p.exists() else None
 
     def has(self, key: str) -> bool:
-        """True if a successful record with this hash exists (failed and damaged ones are redone)."""
+        """Whether a successful record with hash ``key`` exists (failed and damaged ones are redone).
+
+        Parameters
+        ----------
+        key : str
+
+        Returns
+        -------
+        bool
+        """
         rec = self.get(key)
         return rec is not None and rec.get("status") == "ok" and rec.get("hash") == key
 
     def write(self, record: dict[str, Any]) -> Path:
-        """Write ``record`` (which carries its ``hash``) atomically; returns its path."""
+        """Write a record atomically (a temporary file, flushed, then renamed).
+
+        Parameters
+        ----------
+        record : dict
+            A record that carries its ``hash``.
+
+        Returns
+        -------
+        pathlib.Path
+            Where it was written.
+        """
         self.runs.mkdir(parents=True, exist_ok=True)
         p = self.path(record["hash"])
         tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
@@ -83,10 +139,34 @@ class ResultStore:
         return p
 
     def particles_path(self, key: str) -> Path:
+        """The file of the stored ensembles of the run with hash ``key``.
+
+        Parameters
+        ----------
+        key : str
+
+        Returns
+        -------
+        pathlib.Path
+        """
         return self.runs / f"{key}.particles.npz"
 
     def write_particles(self, key: str, particles, truth=None) -> Path:
-        """The ensembles (T+1, N, n) of a run beside its record (float32, compressed, atomic)."""
+        """Store a run's ensembles beside its record (float32, compressed, atomic).
+
+        Parameters
+        ----------
+        key : str
+            The run's hash.
+        particles : array_like
+            Shape (T+1, N, n).
+        truth : array_like, optional
+            Shape (T+1, n).
+
+        Returns
+        -------
+        pathlib.Path
+        """
         import numpy as np
 
         self.runs.mkdir(parents=True, exist_ok=True)
@@ -98,7 +178,18 @@ class ResultStore:
         return p
 
     def read_particles(self, key: str):
-        """The stored ensembles of a run, or None if absent or unreadable."""
+        """The stored ensembles of a run.
+
+        Parameters
+        ----------
+        key : str
+            The run's hash.
+
+        Returns
+        -------
+        numpy.ndarray or None
+            Shape (T+1, N, n), float64; None if absent or unreadable.
+        """
         import numpy as np
 
         p = self.particles_path(key)
@@ -109,7 +200,17 @@ class ResultStore:
             return None
 
     def records(self, status: str | None = "ok") -> Iterator[dict[str, Any]]:
-        """Every readable record (of ``status``; None for all), in file-name order."""
+        """Every readable record, in file-name order.
+
+        Parameters
+        ----------
+        status : str or None
+            Only records of this status (``"ok"``, ``"failed"``); None for all.
+
+        Yields
+        ------
+        dict
+        """
         if not self.runs.exists():
             return
         for p in sorted(self.runs.glob("*.json")):
