@@ -261,27 +261,21 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
                x0=None, keep: str = "all", forecasts: bool = False, truth=None, reference: Any = False,
                reference_size: int | None = None, progress: Callable[[int, int], None] | None = None
                ) -> AssimilationResult:
-    """Filter a given series of observations with ``flt``: no truth needed. The filter is reset first.
-
-    For the same ``seed`` the ensembles equal those of :func:`run` on the observations it simulated.
+    """Filter a given series of observations with ``flt`` (reset first): no truth needed.
 
     Parameters
     ----------
     model, flt : StateSpaceModel, Filter
     observations : array_like
         Shape (T, m); a row of NaN is a step without data (forecast only).
-    n_particles, seed : int
-        Ensemble size (ignored when ``x0`` is given) and seed of the ensemble's randomness.
-    x0 : array_like, optional
-        An initial ensemble (N, n); None draws one from the model's initial law.
-    keep : {"all", "moments", "last"}
-        Keep every ensemble, only mean and std per step (long series) or the last ensemble.
-    forecasts : bool
-        Also keep the forecast ensembles.
-    truth : array_like, optional
-        (T+1, n): adds the RMSE per step.
-    reference, reference_size : bool or Reference, int
-        True computes the reference posterior (every row present; a likelihood) and adds aa-SW2.
+    n_particles, seed, x0 : int, int, array_like
+        Ensemble size and seed (the same ensembles as :func:`run` on the observations it simulated);
+        ``x0`` an initial ensemble (N, n) instead of draws of the model's initial law.
+    keep, forecasts : {"all", "moments", "last"}, bool
+        Keep every ensemble, mean and std per step only, or the last; also keep the forecasts.
+    truth, reference, reference_size : optional
+        A truth (T+1, n) adds the RMSE per step; ``reference=True`` computes the reference posterior
+        (every row present, a likelihood) and adds aa-SW2.
     progress : callable, optional
         ``progress(step, n_steps)`` after each analysis.
 
@@ -291,11 +285,8 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
 
     Raises
     ------
-    ValueError
-        A bad argument, or a model or filter that cannot run together.
-    genfilter.errors.GenfilterError
-        A model function's output was wrong (``ModelOutputError``) or the filter failed
-        (``NonFiniteError``, ``InversionError``, ``IntegrationError``).
+    ValueError, genfilter.errors.GenfilterError
+        A bad argument or a model and filter that cannot run together; a wrong model output or a failed filter.
     """
     if keep not in KEEP:
         raise ValueError(f"keep must be one of {', '.join(KEEP)}, got {keep!r}")
@@ -433,26 +424,23 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
         seed: int = 0, *, reference: Any = True, reference_size: int | None = None, cache: bool = True,
         keep_particles: bool = True, progress: Callable[[int, int], None] | None = None,
         prior: str = "filter") -> RunResult:
-    """Simulate a truth and its observations, filter them with ``flt`` and score every analysis
-    against the reference posterior, under this code's protocol and the paper code's
-    ([Metric, reference and floor](../../guide/metric.md#two-protocols)). The filter is reset first.
+    """Simulate a truth and its observations, filter them with ``flt`` (reset first) and score every
+    analysis against the reference posterior ([Metric, reference and floor](../../guide/metric.md)).
 
     Parameters
     ----------
     model, flt : StateSpaceModel, Filter
     n_particles, n_steps, seed : int
         Ensemble size N, analysis steps (None: the model's default) and the seed of every stream.
-    reference : bool or Reference
-        True computes the reference (or loads it from the cache), a precomputed one is used as is,
-        False scores nothing (error and floor NaN).
-    reference_size, cache : int, bool
-        The reference's size (None: the model's default) and whether to use the on-disk cache.
+    reference, reference_size, cache : bool or Reference, int, bool
+        True computes the reference (of ``reference_size``, None: the model's default; ``cache``: on
+        disk); a precomputed one is used as is; False scores nothing (error and floor NaN).
     keep_particles : bool
         Keep every ensemble in ``particles``.
     progress : callable, optional
         ``progress(step, n_steps)`` after each analysis.
     prior : {"filter", "reference"}
-        ``"reference"`` draws each forecast from the reference's previous analysis, which scores the
+        ``"reference"`` draws each forecast from the reference's previous analysis: it scores the
         analysis map alone ([Other diagnostics](../../guide/metric.md#other-diagnostics)).
 
     Returns
@@ -461,10 +449,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
 
     Raises
     ------
-    ValueError
-        A bad argument, a model and filter that cannot run together, or a run too large for memory.
-    genfilter.errors.GenfilterError
-        A wrong model output, a failed filter, or an analysis that diverged (``DivergenceError``).
+    ValueError, genfilter.errors.GenfilterError
+        A bad argument, a run too large for memory; a wrong model output, a failed or diverged filter.
     """
     n_particles, seed = _check_common(model, flt, n_particles, seed)
     n_steps = check_int(model.n_steps if n_steps is None else n_steps, "n_steps", lo=1)
