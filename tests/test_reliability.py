@@ -495,3 +495,74 @@ def test_a_stopped_command_leaves_no_pool_worker_running(tmp_path, sig):
     for w in alive:
         os.kill(w, signal.SIGKILL)
     assert not alive, f"workers {alive} outlived the stopped command"
+
+
+# -- sweep files are checked as the command line is ------------------------------------------------------
+_SWEEP = """name = "probe"
+model = "quadratic"
+model_params = {{ dim = 2 }}
+axis = "n_particles"
+filters = {filters}
+[profiles.quick]
+values = {values}
+n_steps = 2
+seeds = {seeds}
+reference_size = 2000
+{extra}"""
+
+
+def _sweep_file(tmp_path, filters='["enkf"]', values="[50]", seeds="1", extra="", top=""):
+    path = tmp_path / "probe.toml"
+    path.write_text(top + _SWEEP.format(filters=filters, values=values, seeds=seeds, extra=extra))
+    return path
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(extra="n_step = 3\n"), r"unknown key\(s\) 'n_step' in \[profiles.quick\]; valid: .*n_steps"),
+    (dict(top='titel = "x"\n'), r"unknown key\(s\) 'titel' in the file; valid: .*title"),
+    (dict(seeds="0"), "seeds must be an integer >= 1, got 0"),
+    (dict(seeds="-2"), "seeds must be an integer >= 1, got -2"),
+    (dict(filters="[]"), "filters must be a non-empty list"),
+    (dict(values="[]"), "non-empty list of values"),
+    (dict(values="[200.5]"), r"values \(n_particles\) must be an integer >= 2, got 200.5"),
+    (dict(extra="[profiles.quick.filter_params]\nfmff = { lr = 1e-3 }\n"), "unknown filter 'fmff'"),
+    (dict(filters='["enkf", "enkf"]'), "'enkf' is named twice in filters"),
+    (dict(values="[200, 200]"), r"200 is named twice in \[profiles.quick\] values"),
+])
+def test_a_bad_sweep_file_is_one_line_naming_the_key_before_any_run(kw, match, tmp_path, capsys, monkeypatch):
+    """Catches what a sweep file let through silently: a misspelt key ignored (``n_step = 3`` ran the
+    model's 20 steps), ``seeds = 0`` or ``filters = []`` giving exit 0 and an empty table,
+    ``values = [200.5]`` truncated to N = 200, and a filter or value named twice counted twice; an empty
+    ``values`` list stays refused, now naming the file."""
+    monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    out = tmp_path / "o"
+    assert main(["sweep", str(_sweep_file(tmp_path, **kw)), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("genfilter: error: sweep file ") and "probe.toml" in err[0], err
+    import re
+    assert re.search(match, err[0]), err[0]
+    assert not out.exists()
+
+
+def test_an_integral_float_is_an_ensemble_size_and_a_sweep_file_still_loads(tmp_path):
+    """``values = [100.0]`` is exactly N = 100 (kept, as an int); the seeds of the API must be distinct too."""
+    from genfilter.experiment.sweep import load_sweep
+
+    sw = load_sweep(str(_sweep_file(tmp_path, values="[100.0, 200]")), "quick")
+    assert [s.n_particles for s in sw.specs()] == [100, 200] and isinstance(sw.values[0], int)
+    with pytest.raises(ValueError, match="distinct"):
+        load_sweep(str(_sweep_file(tmp_path)), "quick", seeds=(3, 3))
+    with pytest.raises(ValueError, match="seeds must be an integer >= 1"):
+        load_sweep(str(_sweep_file(tmp_path)), "quick", seeds=0)
+
+
+def test_aggregation_counts_each_distinct_run_once():
+    """The same record listed twice (a spec named twice, or a run read back for two specs) is one seed.
+    Before, two records listed four times gave seeds = 4 and a standard error of half the true one."""
+    from genfilter.experiment.aggregate import aggregate
+
+    recs = [{"filter": "enkf", "status": "ok", "hash": h, "summary": {"error": e, "floor": 0.1}}
+            for h, e in (("a", 0.3), ("b", 0.5))]
+    (row,) = aggregate(recs * 4, lambda r: 50, x_name="n_particles")
+    (once,) = aggregate(recs, lambda r: 50, x_name="n_particles")
+    assert row["seeds"] == 2 and row["error_sem"] == pytest.approx(once["error_sem"]) == pytest.approx(0.1)

@@ -25,10 +25,14 @@ def mean_sem(values: Iterable[float]) -> tuple[float, float | None]:
 
 def aggregate(records: Sequence[dict], x_of: Callable[[dict], Any], *, x_name: str = "x") -> list[dict[str, Any]]:
     """One row per (filter, x): for each figure of :data:`FIGURES`, its mean over the successful runs
-    (seeds) and its standard error (``<figure>_sem``); ``seeds`` and ``failed`` count the runs."""
-    groups: dict[tuple[str, Any], list[dict]] = {}
-    for r in records:
-        groups.setdefault((r["filter"], x_of(r)), []).append(r)
+    (seeds) and its standard error (``<figure>_sem``); ``seeds`` and ``failed`` count the runs.
+
+    Each distinct run (record ``hash``) counts once: a run listed twice (a spec named twice, or one
+    record read back for two specs) is one seed, not two, so it cannot shrink the standard error."""
+    distinct: dict[tuple[str, Any], dict[Any, dict]] = {}
+    for i, r in enumerate(records):
+        distinct.setdefault((r["filter"], x_of(r)), {}).setdefault(r.get("hash") or ("no hash", i), r)
+    groups = {k: list(v.values()) for k, v in distinct.items()}
     rows = []
     for (name, x), recs in groups.items():
         ok = [r for r in recs if r["status"] == "ok"]

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from .._validate import check_int
 from .spec import RunSpec
 
 if sys.version_info >= (3, 11):
@@ -37,12 +38,110 @@ def _read(path: Path) -> dict:
         raise ValueError(f"sweep file {path}: {exc}") from None
 
 
+# the keys a sweep file may hold, at the top and in each [profiles.NAME]; profiles.toml's per profile
+_TOP_KEYS = {"name", "title", "model", "model_params", "axis", "x_label", "x_measure", "log_x", "filters",
+             "profiles"}
+_PROFILE_KEYS = {"values", "n_particles", "n_steps", "seeds", "reference_size", "filter_params", "preset"}
+_SHARED_KEYS = {"description", "filter_params"}
+_X_MEASURES = ("online_seconds",)
+
+
+def _bad(path, why: str):
+    raise ValueError(f"sweep file {path}: {why}")
+
+
+def _known(path, where: str, table: dict, known: set) -> None:
+    """Refuse a key not in ``known``: a typo (``n_step``) would otherwise be ignored silently."""
+    bad = sorted(set(table) - known)
+    if bad:
+        _bad(path, f"unknown key(s) {', '.join(map(repr, bad))} in {where}; valid: {', '.join(sorted(known))}")
+
+
+def _integer(path, where: str, v, lo: int) -> int:
+    """``v`` as an int >= ``lo``; a float only where it is integral (200.0), never truncated (200.5)."""
+    try:
+        return check_int(v, where, lo=lo)
+    except ValueError as exc:
+        _bad(path, str(exc))
+
+
+def _table(path, where: str, v) -> dict:
+    if not isinstance(v, dict):
+        _bad(path, f"{where} must be a table, got {v!r}")
+    return v
+
+
+def _filter_params(path, where: str, table) -> dict[str, dict]:
+    """``{filter: {key: value}}`` with every filter name known (its keys are checked when the runs are built)."""
+    from .. import filters as gff
+
+    for name, params in _table(path, where, table).items():
+        if name not in gff.available():
+            _bad(path, f"{where}: unknown filter {name!r}; available: {', '.join(gff.available())}")
+        _table(path, f"{where}.{name}", params)
+    return table
+
+
+def _check_file(path, data: dict) -> None:
+    """Every key and value of a sweep file, before any run: the command line's rules."""
+    _known(path, "the file", data, _TOP_KEYS)
+    for key in ("name", "model", "axis", "filters", "profiles"):
+        if key not in data:
+            _bad(path, f"missing key {key!r}")
+    for key in ("name", "model", "axis", "title", "x_label", "x_measure"):
+        if key in data and not (isinstance(data[key], str) and data[key].strip()):
+            _bad(path, f"{key} must be a non-empty string, got {data[key]!r}")
+    if "x_measure" in data and data["x_measure"] not in _X_MEASURES:
+        _bad(path, f"x_measure {data['x_measure']!r} is not a measured figure; valid: {', '.join(_X_MEASURES)}")
+    if "log_x" in data and not isinstance(data["log_x"], bool):
+        _bad(path, f"log_x must be true or false, got {data['log_x']!r}")
+    _table(path, "model_params", data.get("model_params", {}))
+    filters = data["filters"]
+    if not isinstance(filters, list) or not filters or not all(isinstance(f, str) for f in filters):
+        _bad(path, f"filters must be a non-empty list of filter names, got {filters!r}")
+    _distinct(path, "filters", filters)
+    for name, prof in _table(path, "profiles", data["profiles"]).items():
+        _known(path, f"[profiles.{name}]", _table(path, f"[profiles.{name}]", prof), _PROFILE_KEYS)
+
+
+def _distinct(path, where: str, values: list) -> None:
+    """A value named twice would run (and count) its runs twice: refused."""
+    seen: list = []
+    for v in values:
+        if v in seen:
+            _bad(path, f"{v!r} is named twice in {where}")
+        seen.append(v)
+
+
+def _check_profile(path, axis: str, profile: str, prof: dict) -> None:
+    """The values of ``[profiles.PROFILE]``: a non-empty list of distinct values (integers on the
+    ``n_particles`` and ``budget`` axes) and positive integer sizes."""
+    where = f"[profiles.{profile}]"
+    values = prof.get("values")
+    if not isinstance(values, list) or not values:
+        _bad(path, f"{where} needs a non-empty list of values for axis {axis!r}, got {values!r}")
+    if axis in _AXES_OF_RUN:
+        lo = 2 if axis == "n_particles" else 0
+        values = prof["values"] = [_integer(path, f"{where} values ({axis})", v, lo) for v in values]
+    _distinct(path, f"{where} values", values)
+    for key, lo in (("n_particles", 2), ("n_steps", 1), ("seeds", 1), ("reference_size", 2)):
+        if key in prof:
+            prof[key] = _integer(path, f"{where} {key}", prof[key], lo)
+    if "preset" in prof and not (isinstance(prof["preset"], str) and prof["preset"].strip()):
+        _bad(path, f"{where} preset must be a preset name or file, got {prof['preset']!r}")
+    _filter_params(path, f"{where} filter_params", prof.get("filter_params", {}))
+
+
 def profile_settings(profile: str) -> dict[str, Any]:
     """The shared settings of ``profile`` (sweeps/profiles.toml)."""
-    data = _read(SWEEP_DIR / "profiles.toml")
+    path = SWEEP_DIR / "profiles.toml"
+    data = _read(path)
     if profile not in data:
         raise ValueError(f"unknown profile {profile!r}; choose from {', '.join(sorted(data))}")
-    return data[profile]
+    shared = _table(path, f"[{profile}]", data[profile])
+    _known(path, f"[{profile}]", shared, _SHARED_KEYS)
+    _filter_params(path, f"[{profile}] filter_params", shared.get("filter_params", {}))
+    return shared
 
 
 @dataclass
@@ -140,25 +239,29 @@ def load_sweep(name_or_path: str, profile: str = "quick", *, seeds: int | Sequen
     elif not path.exists():
         raise ValueError(f"sweep file {str(path)!r} does not exist")
     data = _read(path)
-    for key in ("name", "model", "axis", "filters", "profiles"):
-        if key not in data:
-            raise ValueError(f"sweep file {path}: missing key {key!r}")
+    _check_file(path, data)
     if profile not in data["profiles"]:
         raise ValueError(f"sweep {data['name']!r} has no profile {profile!r} (has {', '.join(data['profiles'])})")
-    prof = data["profiles"][profile]
+    prof = dict(data["profiles"][profile])
+    _check_profile(path, data["axis"], profile, prof)
     shared = profile_settings(profile) if (SWEEP_DIR / "profiles.toml").exists() else {}
     fparams = {k: dict(v) for k, v in shared.get("filter_params", {}).items()}
     for k, v in prof.get("filter_params", {}).items():
         fparams.setdefault(k, {}).update(v)
-    if "values" not in prof or not prof["values"]:
-        raise ValueError(f"sweep {data['name']!r}, profile {profile!r}: no values for axis {data['axis']!r}")
-    names = filters or list(data["filters"])
+    names = list(filters) if filters else list(data["filters"])
     from .. import filters as gff
 
     for n in names:
         gff.get_class(n)
-    values = () if seeds is None or isinstance(seeds, int) else tuple(int(v) for v in seeds)
-    count = len(values) if values else int(seeds or prof.get("seeds", 1))
+    if len(set(names)) != len(names):
+        raise ValueError(f"a filter is named twice in {', '.join(names)}")
+    if seeds is not None and not isinstance(seeds, int):
+        values = tuple(check_int(v, "a seed", lo=0) for v in seeds)
+        if not values or len(set(values)) != len(values):
+            raise ValueError(f"seeds must be distinct and at least one, got {list(values)}")
+    else:
+        values = ()
+    count = len(values) if values else check_int(prof.get("seeds", 1) if seeds is None else seeds, "seeds", lo=1)
     sweep = Sweep(name=data["name"], profile=profile, model=data["model"], axis=data["axis"],
                   values=list(prof["values"]), filters=names, n_particles=prof.get("n_particles"),
                   n_steps=prof.get("n_steps"), seeds=count,
