@@ -105,6 +105,7 @@ nav:
           - Filters: reference/api/filters.md
           - Metrics: reference/api/metrics.md
           - Experiments: reference/api/experiment.md
+          - References and static problems: reference/api/reference.md
   - Algorithms: algorithms.md
   - Benchmarks:
       - benchmarks.md

@@ -69,22 +69,54 @@ class Reference:
 
     @property
     def n_steps(self) -> int:
+        """The number of steps T it covers."""
         return len(self.quantiles)
 
     def draw(self, t: int, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` draws whose marginals are exact draws from the step-``t`` reference marginals
-        (inverse-CDF per coordinate; coordinates independent). Enough for aa-SW2 and its floor."""
+        """Draws whose marginals are exact draws of the step-``t`` reference marginals.
+
+        Inverse CDF per coordinate, the coordinates independent: enough for aa-SW2 and its floor.
+
+        Parameters
+        ----------
+        t, n : int
+            The step (0-based) and the number of draws.
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n, dim).
+        """
         q = self.quantiles[t]
         idx = rng.integers(0, len(q), size=(n, q.shape[1]))
         return np.take_along_axis(q, idx, axis=0)
 
     def joint_draw(self, t: int, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` joint draws from the stored joint sample (without replacement when possible)."""
+        """Joint draws from the stored joint sample of step ``t`` (without replacement when possible).
+
+        Parameters
+        ----------
+        t, n : int
+            The step (0-based) and the number of draws.
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n, dim).
+        """
         s = self.samples[t]
         idx = rng.choice(len(s), size=n, replace=n > len(s))
         return s[idx]
 
     def save(self, path: Path) -> None:
+        """Write the reference to a compressed ``.npz`` file, atomically.
+
+        Parameters
+        ----------
+        path : pathlib.Path
+        """
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
         np.savez_compressed(tmp, method=self.method, size=self.size, quantiles=self.quantiles,
@@ -93,6 +125,16 @@ class Reference:
 
     @classmethod
     def load(cls, path: Path) -> "Reference":
+        """Read a reference written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : pathlib.Path
+
+        Returns
+        -------
+        Reference
+        """
         with np.load(path) as d:
             return cls(method=str(d["method"]), size=int(d["size"]), quantiles=d["quantiles"],
                        samples=d["samples"].astype(np.float64), means=d["means"], covs=d["covs"], ess=d["ess"])
@@ -125,7 +167,21 @@ def _moments(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarra
 # -- the three methods ----------------------------------------------------------------------------
 def kalman_reference(model, observations: np.ndarray, *, size: int = 0, quantiles: int = 10_000,
                      samples: int = 4_000, rng: np.random.Generator | None = None) -> Reference:
-    """Exact Gaussian posteriors of a linear-Gaussian model (needs ``model.kalman``)."""
+    """The exact Gaussian posteriors of a linear-Gaussian model (one with ``kalman``).
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    observations : numpy.ndarray
+        Shape (T, m).
+    size, quantiles, samples : int
+        Particles of the cloud; midpoints of each quantile table; joint draws kept per step.
+    rng : numpy.random.Generator or seed, optional
+
+    Returns
+    -------
+    Reference
+    """
     rng = np.random.default_rng(rng)
     means, covs = model.kalman(observations)
     u = (np.arange(quantiles) + 0.5) / quantiles
@@ -141,10 +197,31 @@ def kalman_reference(model, observations: np.ndarray, *, size: int = 0, quantile
 def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int = 1_000_000,
                   quantiles: int = 10_000, samples: int = 4_000, rng: np.random.Generator | None = None,
                   chunk: int = 1 << 17, progress: Callable[[int], None] | None = None) -> Reference:
-    """Bootstrap SIR with ``size`` particles; the summaries use the weighted cloud of each step.
+    """Bootstrap SIR with ``size`` particles; the summaries use each step's weighted cloud.
 
-    Propagation and weighting run in chunks of ``chunk`` particles, so temporaries stay small
-    (a 10^6-particle, 3-D cloud itself is 24 MB).
+    Propagation and weighting run in chunks of ``chunk`` particles, so temporaries stay small.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    observations : numpy.ndarray
+        Shape (T, m).
+    size, quantiles, samples : int
+        Particles of the cloud; midpoints of each quantile table; joint draws kept per step.
+    rng : numpy.random.Generator or seed, optional
+    chunk : int
+        Particles per chunk.
+    progress : callable, optional
+        ``progress(step)`` after each step.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        The model has no likelihood.
     """
     if not model.has_likelihood:
         raise ValueError(f"model {model.name!r} has no log_likelihood: an SIR reference needs one")
@@ -193,10 +270,30 @@ def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int
 def block_sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int = 100_000,
                         quantiles: int = 10_000, samples: int = 4_000, rng: np.random.Generator | None = None,
                         progress: Callable[[int], None] | None = None) -> Reference:
-    """Independent SIR per block (``model.block_models()``), stacked (paper ``sec:numerics``, the block-wise reference).
+    """Independent SIR per block of ``model.block_models()``, stacked (the paper's block-wise reference).
 
     Exact up to Monte Carlo when the blocks are independent, and free of the curse of dimension
     that a full SIR suffers. Joint samples of different blocks are independent draws.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    observations : numpy.ndarray
+        Shape (T, m).
+    size, quantiles, samples : int
+        Particles of the cloud; midpoints of each quantile table; joint draws kept per step.
+    rng : numpy.random.Generator or seed, optional
+    progress : callable, optional
+        ``progress(block)`` after each block.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        The model has no block structure.
     """
     blocks = model.block_models()
     if not blocks:
@@ -218,6 +315,9 @@ def block_sir_reference(model: StateSpaceModel, observations: np.ndarray, *, siz
 
 # -- dispatch and cache ---------------------------------------------------------------------------
 def method_for(model: StateSpaceModel) -> str:
+    """The reference method of ``model``: its ``reference_method``, else ``"sir"`` where it has a
+    likelihood; ``ValueError`` otherwise.
+    """
     if model.reference_method:
         return model.reference_method
     if model.has_likelihood:
@@ -226,12 +326,34 @@ def method_for(model: StateSpaceModel) -> str:
 
 
 def default_size(model: StateSpaceModel) -> int:
-    """The default reference size of ``model``'s method (0 for the exact Kalman reference)."""
+    """The default reference size of ``model``'s method.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+
+    Returns
+    -------
+    int
+        0 for the exact Kalman reference.
+    """
     return DEFAULT_SIZES.get(method_for(model), 0)
 
 
 def check_size(model: StateSpaceModel, size: int | None) -> None:
-    """``size`` is None (the default) or an integer >= 2; ``ValueError`` otherwise, before any work."""
+    """Check a reference size before any work.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    size : int or None
+        None (the default size) or an integer >= 2.
+
+    Raises
+    ------
+    ValueError
+        Any other value.
+    """
     if size is None:
         return
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 2:
@@ -240,7 +362,18 @@ def check_size(model: StateSpaceModel, size: int | None) -> None:
 
 
 def resolved_size(model: StateSpaceModel, size: int | None) -> int:
-    """The reference size actually used: 0 for Kalman (exact), else ``size`` or the default."""
+    """The reference size actually used.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    size : int or None
+
+    Returns
+    -------
+    int
+        0 for Kalman (exact), else ``size`` or the method's default.
+    """
     check_size(model, size)
     method = method_for(model)
     if method == "kalman":
@@ -249,15 +382,33 @@ def resolved_size(model: StateSpaceModel, size: int | None) -> int:
 
 
 def cache_dir() -> Path:
-    """The folder of cached references: ``$GENFILTER_CACHE/references``, by default under ``~/.cache/genfilter``."""
+    """The folder of cached references.
+
+    Returns
+    -------
+    pathlib.Path
+        ``$GENFILTER_CACHE/references``, by default under ``~/.cache/genfilter``.
+    """
     return Path(os.environ.get("GENFILTER_CACHE", Path.home() / ".cache" / "genfilter")) / "references"
 
 
 def fingerprint(model: StateSpaceModel, probe: int = 64) -> str:
-    """A hash of the model's outputs on a fixed probe ensemble: its initial law, one transition, one
-    observation and the log-likelihood, all from fixed seeds. Two models with the same config but
-    different dynamics (a user model whose noise changed) get different fingerprints, so a cached
-    reference is never reused for another model."""
+    """A hash of the model's outputs on a fixed probe ensemble, from fixed seeds.
+
+    Its initial law, one transition, one observation and the log-likelihood: two models with the
+    same config but different dynamics get different fingerprints, so a cached reference is never
+    reused for another model.
+
+    Parameters
+    ----------
+    model : StateSpaceModel
+    probe : int
+        Particles of the probe ensemble.
+
+    Returns
+    -------
+    str
+    """
     h = hashlib.sha256()
     rng = np.random.default_rng(20240607)
     with np.errstate(all="ignore"):
@@ -285,7 +436,30 @@ def _key(model, observations, method, size, seed, quantiles, samples) -> str:
 def compute(model: StateSpaceModel, observations: np.ndarray, *, size: int | None = None, seed: int = 0,
             method: str | None = None, cache: bool = True, quantiles: int = 10_000, samples: int = 4_000,
             progress: Callable[[int], None] | None = None) -> Reference:
-    """The reference posterior of ``model`` given ``observations`` (T, m), cached on disk."""
+    """The reference posterior of ``model`` given ``observations``, cached on disk.
+
+    Parameters
+    ----------
+    model, observations : StateSpaceModel, numpy.ndarray
+        The model and its observations (T, m).
+    size, seed : int
+        Particles (None: the method's default) and seed.
+    method, cache : {"kalman", "block-sir", "sir"} or None, bool
+        None: the model's method; use the cache under :func:`cache_dir` (a read-only one is no error).
+    quantiles, samples : int
+        Midpoints of each quantile table; joint draws kept per step.
+    progress : callable, optional
+        Called after each step or block.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        An unknown method, a bad size, or a model without a reference.
+    """
     method = method or method_for(model)
     check_size(model, size)
     if method not in ("kalman", "block-sir", "sir"):
