@@ -34,6 +34,18 @@ def test_shipped_configurations_hold_the_published_set_ups():
     assert {s.filter: s.filter_params["inflation"] for s in specs} == {"enkf": 1.06, "etkf": 1.013, "letkf": 1.04}
 
 
+def test_the_nonlinear_observation_configuration_runs_its_configured_filters_at_n100():
+    """``l96-abs`` has no published scores: with no filters named, its configured baselines run at
+    N = 100 (an empty spec list, or the published sizes of another configuration, would fail)."""
+    cfg = load_config("l96-abs")
+    assert not cfg.published
+    model = gf.models.make(cfg.model, **cfg.model_params)
+    assert model.dim_x == 40 and model.mode_coordinates == tuple(range(0, 40, 2))
+    specs = benchmark_specs(cfg, seeds=(0,))
+    assert {s.filter for s in specs} == {"enkf", "etkf", "letkf", "sir"}
+    assert all(s.n_particles == 100 and s.long_run for s in specs)
+
+
 def test_benchmark_command_writes_the_table_beside_the_published_score_and_resumes(tmp_path, capsys):
     """A short etkf run: records with the time averages, a table naming the published value only
     where the settings are the published ones, a figure; a rerun computes nothing."""

@@ -49,6 +49,18 @@ def test_observation_options_and_positions():
     assert gf.models.make("lorenz96", dim=12).structure().distances()[11, 0] == 1.0
 
 
+def test_map_every_applies_the_map_to_every_kth_observation_only():
+    """``map_every=2`` with ``|x|``: the even observations lose their sign, the odd ones keep it, and only
+    the mapped coordinates are marked as bimodal (a map applied to all, or to the wrong half, fails)."""
+    m = gf.models.make("lorenz96", dim=8, obs_map="abs", map_every=2)
+    x = -np.arange(8.0)[None, :] - 1.0
+    assert np.allclose(m.h(x), [[1.0, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0]])
+    assert m.mode_coordinates == (0, 2, 4, 6)
+    assert m.config()["map_every"] == 2 and "map_every" not in gf.models.make("lorenz96", dim=8).config()
+    with pytest.raises(ValueError, match="map_every"):
+        gf.models.make("lorenz96", dim=8, obs_map="abs", map_every=0)
+
+
 @pytest.mark.parametrize("kw, match", [({"dim": 3}, "dim"), ({"observed": "half"}, "observed"),
                                        ({"observed": [0, 0]}, "distinct"), ({"obs_map": "cube"}, "obs_map"),
                                        ({"state_std": -1.0}, "state_std"), ({"obs_std": 0.0}, "obs_std"),

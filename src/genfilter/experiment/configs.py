@@ -158,7 +158,8 @@ def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
                     cycles: int | None = None, overrides: dict[str, dict] | None = None,
                     device: str = "cpu") -> list[RunSpec]:
     """Long-run specs of ``cfg``: every (filter, N, seed). With neither ``filters`` nor
-    ``n_particles``: every published entry at its own N. With ``filters`` alone: each at the sizes
+    ``n_particles``: every published entry at its own N (where none is published, the filters the
+    configuration sets, at N = 100). With ``filters`` alone: each at the sizes
     its published entries name (N = 100 where none does). With ``n_particles`` alone: the published
     filters at those sizes.
 
@@ -173,7 +174,9 @@ def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
         raise ValueError("filters: name at least one filter")
     if n_particles is not None and not n_particles:
         raise ValueError("n_particles: give at least one ensemble size")
-    if filters is None and n_particles is None:
+    if filters is None and n_particles is None and not cfg.published:
+        pairs = [(f, 100) for f in cfg.filter_settings]      # nothing published: the configured filters
+    elif filters is None and n_particles is None:
         pairs = [(p.filter, p.N) for p in cfg.published]
     elif n_particles is None:
         pairs = [(f, n) for f in filters for n in (sorted({p.N for p in cfg.published if p.filter == f}) or [100])]

@@ -70,7 +70,10 @@ class Lorenz96(AdditiveGaussianObservation):
     obs_std, obs_cov : float, array_like
         Observation noise: a std (scalar or one per observation) or a covariance (m, m), which wins.
     obs_map : {"identity", "abs", "square"}
-        ``h`` applied to the observed coordinates (the last two make each posterior bimodal by sign).
+        ``h`` applied to the observed coordinates (the last two leave each mapped coordinate's sign
+        undetermined by its observation: a posterior bimodal by sign where the forecast straddles 0).
+    map_every : int
+        Apply ``obs_map`` to every k-th observation only (the others are observed directly); 1: all.
     initial_mean, initial_std : array_like, float
         The initial law N(initial_mean, initial_std² I); the mean defaults to e_1.
     n_steps : int
@@ -87,8 +90,8 @@ class Lorenz96(AdditiveGaussianObservation):
 
     def __init__(self, dim: int = 40, *, forcing: float = 8.0, dt: float = 0.05, substeps: int = 1,
                  state_std: float = 0.0, observed: str | int | Sequence[int] = "all", obs_std=1.0, obs_cov=None,
-                 obs_map: str = "identity", initial_mean=None, initial_std: float = 0.001 ** 0.5,
-                 n_steps: int = 1000) -> None:
+                 obs_map: str = "identity", map_every: int = 1, initial_mean=None,
+                 initial_std: float = 0.001 ** 0.5, n_steps: int = 1000) -> None:
         n = check_int(dim, "lorenz96: dim", lo=4)
         substeps = check_int(substeps, "lorenz96: substeps", lo=1)
         n_steps = check_model_numbers("lorenz96", positive={"dt": dt, "initial_std": initial_std},
@@ -100,6 +103,9 @@ class Lorenz96(AdditiveGaussianObservation):
         self.dim_x = n
         self.observed = _observed_indices(observed, n)
         self.dim_y = len(self.observed)
+        self.map_every = check_int(map_every, "lorenz96: map_every", lo=1, hi=max(1, self.dim_y))
+        self.mapped = np.arange(self.dim_y) % self.map_every == 0 if obs_map != "identity" else \
+            np.zeros(self.dim_y, dtype=bool)
         self.forcing, self.dt, self.substeps = float(forcing), float(dt), substeps
         self.state_std, self.initial_std, self.n_steps, self.obs_map = float(state_std), float(initial_std), n_steps, obs_map
         if obs_cov is not None:
@@ -119,7 +125,7 @@ class Lorenz96(AdditiveGaussianObservation):
         self.obs_positions = self.observed.astype(np.float64)
         self.period = float(n)
         # a sign-symmetric h leaves each observed coordinate's sign undetermined: two modes each
-        self.mode_coordinates = tuple(int(i) for i in self.observed) if obs_map != "identity" else None
+        self.mode_coordinates = tuple(int(i) for i in self.observed[self.mapped]) if self.mapped.any() else None
 
     def propagate(self, x: np.ndarray) -> np.ndarray:
         """The deterministic flow over one observation interval.
@@ -149,12 +155,20 @@ class Lorenz96(AdditiveGaussianObservation):
         return fx
 
     def h(self, x):
-        return OBS_MAPS[self.obs_map](np.asarray(x)[:, self.observed])
+        v = np.asarray(x)[:, self.observed]
+        if not self.mapped.any():
+            return v
+        if self.mapped.all():
+            return OBS_MAPS[self.obs_map](v)
+        out = v.copy()
+        out[:, self.mapped] = OBS_MAPS[self.obs_map](v[:, self.mapped])
+        return out
 
     def config(self):
         noise = {"obs_cov": np.round(self.obs_cov, 12).tolist()} if self.obs_cov is not None else \
             {"obs_std": self.obs_std if np.ndim(self.obs_std) == 0 else np.asarray(self.obs_std).tolist()}
         return {"name": self.name, "dim": self.dim_x, "forcing": self.forcing, "dt": self.dt,
                 "substeps": self.substeps, "state_std": self.state_std, "observed": self.observed.tolist(),
-                **noise, "obs_map": self.obs_map, "initial_mean": self.initial_mean.tolist(),
+                **noise, "obs_map": self.obs_map, **({"map_every": self.map_every} if self.map_every != 1 else {}),
+                "initial_mean": self.initial_mean.tolist(),
                 "initial_std": self.initial_std, "n_steps": self.n_steps}
