@@ -566,3 +566,20 @@ def test_aggregation_counts_each_distinct_run_once():
     (row,) = aggregate(recs * 4, lambda r: 50, x_name="n_particles")
     (once,) = aggregate(recs, lambda r: 50, x_name="n_particles")
     assert row["seeds"] == 2 and row["error_sem"] == pytest.approx(once["error_sem"]) == pytest.approx(0.1)
+
+
+def test_a_run_listed_twice_is_computed_once_and_returned_for_both(tmp_path, monkeypatch):
+    """Two specs of one run (the same hash: a filter or value named twice through the API) ran twice,
+    and both copies went into the tables. Now the driver computes it once and hands the record to each."""
+    from genfilter.experiment import driver
+
+    calls = []
+    real = driver.execute
+    monkeypatch.setattr(driver, "execute", lambda spec, **kw: calls.append(spec) or real(spec, **kw))
+    spec = RunSpec(model="quadratic", filter="enkf", n_particles=50, n_steps=2, model_params={"dim": 2},
+                   reference_size=2000)
+    import dataclasses
+    recs = run_specs([spec, dataclasses.replace(spec, tag="again")], ResultStore(tmp_path))
+    assert len(calls) == 1 and len(recs) == 2
+    assert recs[0]["hash"] == recs[1]["hash"] and recs[1]["tag"] == "again"
+    assert recs[0]["summary"] == recs[1]["summary"]

@@ -120,7 +120,13 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
     plans = prepare(specs)
     records: dict[int, dict] = {}
     todo: list[int] = []
+    first: dict[str, int] = {}      # a run listed twice (same hash) is computed once: its copies follow it
+    copies: dict[int, int] = {}
     for i, plan in enumerate(plans):
+        if plan.key in first:
+            copies[i] = first[plan.key]
+            continue
+        first[plan.key] = i
         rec = store.get(plan.key) if store is not None and store.has(plan.key) else None
         if rec is not None and plan.spec.save_particles and not store.particles_path(plan.key).exists():
             rec = None   # stored, but its ensembles are wanted for a figure: run it again
@@ -128,7 +134,7 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
             records[i] = {**rec, "skipped": True, "tag": plan.spec.tag}
         else:
             todo.append(i)
-    total, t0 = len(plans), time.perf_counter()
+    total, t0 = len(plans) - len(copies), time.perf_counter()
     counts = {"done": len(records), "failed": 0, "running": 0}
 
     def emit(kind, spec=None, record=None, **kw):
@@ -204,4 +210,6 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
             raise
         if pool is not None:
             pool.close()
-    return [records[i] for i in range(total)]
+    for i, j in copies.items():
+        records[i] = {**records[j], "tag": plans[i].spec.tag}
+    return [records[i] for i in range(len(plans))]
