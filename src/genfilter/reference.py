@@ -197,9 +197,7 @@ def kalman_reference(model, observations: np.ndarray, *, size: int = 0, quantile
 def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int = 1_000_000,
                   quantiles: int = 10_000, samples: int = 4_000, rng: np.random.Generator | None = None,
                   chunk: int = 1 << 17, progress: Callable[[int], None] | None = None) -> Reference:
-    """Bootstrap SIR with ``size`` particles; the summaries use each step's weighted cloud.
-
-    Propagation and weighting run in chunks of ``chunk`` particles, so temporaries stay small.
+    """Bootstrap SIR with ``size`` particles, run in chunks; the summaries use each step's weighted cloud.
 
     Parameters
     ----------
@@ -210,7 +208,7 @@ def sir_reference(model: StateSpaceModel, observations: np.ndarray, *, size: int
         Particles of the cloud; midpoints of each quantile table; joint draws kept per step.
     rng : numpy.random.Generator or seed, optional
     chunk : int
-        Particles per chunk.
+        Particles propagated and weighted at a time (keeps temporaries small).
     progress : callable, optional
         ``progress(step)`` after each step.
 

@@ -32,12 +32,9 @@ def square_root_update(a: np.ndarray, s: np.ndarray, d: np.ndarray, taper: np.nd
     Parameters
     ----------
     a : ndarray, shape (N, k)
-        Forecast anomalies of the k coordinates to update (column c belongs to local problem c when
-        a taper is given; otherwise all columns share one global problem).
-    s : ndarray, shape (N, m)
-        Whitened observation anomalies ``(h(x_i) - mean) R^{-1/2}``.
-    d : ndarray, shape (m,)
-        Whitened innovation ``R^{-1/2} (y_obs - mean of h(x_i))``.
+        Forecast anomalies of the k coordinates to update (with a taper, column c is local problem c).
+    s, d : ndarray, shapes (N, m) and (m,)
+        Whitened observation anomalies ``(h(x_i) - mean) R^{-1/2}`` and innovation ``R^{-1/2} (y_obs - mean)``.
     taper : ndarray, shape (k, m), optional
         The weight of each observation in each coordinate's local problem (``R^{-1}`` localisation).
     rotation : ndarray, shape (N, N), optional
@@ -50,9 +47,9 @@ def square_root_update(a: np.ndarray, s: np.ndarray, d: np.ndarray, taper: np.nd
 
     Notes
     -----
-    With the thin SVD ``S_c = U diag(sigma) V^T`` of each (tapered) ``S``, ``W = I + U diag(g) U^T``
-    with ``g = sqrt((N-1) / (N-1 + sigma^2)) - 1`` and ``w_mean = U diag(sigma / (N-1 + sigma^2)) V^T d``:
-    no N x N matrix is formed, so large ensembles cost O(N m^2) per problem.
+    From the thin SVD ``S_c = U diag(sigma) V^T`` of each (tapered) ``S``: ``W = I + U diag(g) U^T``,
+    ``g = sqrt((N-1) / (N-1 + sigma^2)) - 1``, ``w_mean = U diag(sigma / (N-1 + sigma^2)) V^T d``; no N x N
+    matrix is formed (O(N m^2) per problem).
     """
     n = s.shape[0]
     if taper is None:

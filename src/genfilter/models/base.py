@@ -424,10 +424,9 @@ def from_functions(**kwargs) -> FunctionModel:
         State and observation dimensions.
     sample_initial, transition : callable
         ``sample_initial(N, rng) -> (N, n)``; ``transition(x, rng) -> (N, n)``: one interval, with noise.
-    observe, log_likelihood : callable, optional
-        ``observe(x, rng) -> (N, m)``; ``log_likelihood(y, x) -> (N,)`` enables SIR and SIR references.
-    h, obs_std, obs_cov : optional
-        Instead of ``observe``: ``y = h(x) + N(0, R)``, ``R = diag(obs_std**2)`` or ``obs_cov``.
+    observe, log_likelihood, h, obs_std, obs_cov : optional
+        ``observe(x, rng) -> (N, m)`` and ``log_likelihood(y, x) -> (N,)`` (enables SIR and SIR references);
+        or, deriving both, ``y = h(x) + N(0, R)`` with ``R = diag(obs_std**2)`` or ``obs_cov``.
     state_positions, obs_positions, period : optional
         Positions of the coordinates and observations, a periodic length: for localisation.
     transition_truth, sample_truth_initial, n_steps, name : optional

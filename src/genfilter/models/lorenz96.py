@@ -59,25 +59,20 @@ class Lorenz96(AdditiveGaussianObservation):
 
     Parameters
     ----------
-    dim, forcing : int, float
-        Number of coordinates n and the forcing F.
-    dt, substeps : float, int
-        RK4 steps of ``dt`` per observation interval.
-    state_std : float
-        Std of the additive model noise (0: none).
+    dim, forcing, dt, substeps : int, float, float, int
+        Number of coordinates n, the forcing F; ``substeps`` RK4 steps of ``dt`` per observation interval.
+    state_std, n_steps : float, int
+        Std of the additive model noise (0: none); the default number of analysis steps.
     observed : "all", int or list of int
         Every coordinate, every k-th one, or a list of indices.
     obs_std, obs_cov : float, array_like
         Observation noise: a std (scalar or one per observation) or a covariance (m, m), which wins.
     obs_map : {"identity", "abs", "square"}
-        ``h`` applied to the observed coordinates (the last two leave each mapped coordinate's sign
-        undetermined by its observation: a posterior bimodal by sign where the forecast straddles 0).
+        ``h`` on the observed coordinates; "abs" and "square" leave the sign undetermined (bimodal posteriors).
     map_every : int
         Apply ``obs_map`` to every k-th observation only (the others are observed directly); 1: all.
     initial_mean, initial_std : array_like, float
         The initial law N(initial_mean, initial_std² I); the mean defaults to e_1.
-    n_steps : int
-        Default number of analysis steps.
 
     Raises
     ------
