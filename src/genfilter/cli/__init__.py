@@ -18,7 +18,7 @@ import sys
 import threading
 from typing import Sequence
 
-from .common import _CREATED, _Parser, _remove_unused_out
+from .common import _CREATED, _Parser, _check_scheduler, _remove_unused_out
 
 __all__ = ["main", "build_parser"]
 
@@ -52,6 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = build_parser().parse_args(argv)
+        _check_scheduler(args)
         if args.command == "reproduce":
             args.profile_given = args.profile is not None
             args.profile = args.profile or "quick"

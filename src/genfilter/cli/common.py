@@ -214,10 +214,13 @@ def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
     from ..experiment.driver import prepare, run_specs
     from ..experiment.store import ResultStore
 
+    _check_scheduler(args)
+    store = ResultStore(out) if out is not None else None
+    if store is not None:
+        store.check_writable()   # runs/ itself, not only --out, before any work
     specs = _runnable(specs, args)
     set_threads(args.threads)
     prepare(specs)  # every spec resolved (bad --set, --device, sizes) before the reference is computed
-    store = ResultStore(out) if out is not None else None
     with progress_bar() as prog:
         records = run_specs(specs, store, workers=args.workers, threads=args.threads, keep=keep,
                             executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None),
@@ -225,10 +228,25 @@ def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
     if store is not None:
         for path, why in store.problems:
             warn(f"{path}: {why}; its run was redone")
+    for r in records:
+        if r.get("unsaved"):
+            warn(f"could not store the run {r['filter']} N={r.get('n_particles')} seed {r.get('seed')}: "
+                 f"{r['unsaved']}; its result is kept in this command's output only (a rerun computes it again)")
     skipped = sum(bool(r.get("skipped")) for r in records)
     if skipped:
         warn(f"{skipped} run(s) already stored in {store.runs} were skipped (delete them to rerun)")
     return records
+
+
+def _check_scheduler(args) -> None:
+    """``--scheduler`` names a Dask cluster: without ``--executor dask`` it would be ignored."""
+    if getattr(args, "scheduler", None) and getattr(args, "executor", "local") != "dask":
+        raise UsageError("--scheduler applies to --executor dask only (add --executor dask)")
+
+
+def _unsaved(records: list[dict]) -> bool:
+    """Whether a record could not be written to the store (the command then exits 1)."""
+    return any(r.get("unsaved") for r in records)
 
 
 def _preset_arg(p: argparse.ArgumentParser) -> None:

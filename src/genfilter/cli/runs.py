@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .common import (KEY_VALUE_RULES, UsageError, _at_least, _executor, _filters, _parse_sets, _preset_arg,
-                     _preset_of, _prepare_out, _run_driver)
+                     _preset_of, _prepare_out, _run_driver, _unsaved)
 
 __all__ = ["cmd_run", "cmd_compare", "cmd_assimilate"]
 
@@ -51,7 +51,11 @@ def _finish(out: Path, records: list[dict], name: str, title: str) -> int:
 
     rows = _rows(records)
     table(rows, title)
-    (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
+    try:
+        (out / f"{name}.json").write_text(json.dumps(rows, indent=1, default=str))
+    except OSError as exc:
+        warn(f"could not write {out / f'{name}.json'}: {exc.strerror or exc}; the table above is the result")
+        return 1
     written = [out / "runs", out / f"{name}.json"]
     ok = [r for r in records if r["status"] == "ok"]
     results = {r["filter"]: r["result"] for r in ok if "result" in r}
@@ -65,7 +69,7 @@ def _finish(out: Path, records: list[dict], name: str, title: str) -> int:
     failed = [r for r in records if r["status"] != "ok"]
     for r in failed:
         warn(f"{r['filter']} failed: {r.get('reason', '')}")
-    return 1 if failed else 0
+    return 1 if failed or _unsaved(records) else 0
 
 
 def cmd_run(args) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .common import (UsageError, _at_least, _chosen_seeds, _executor, _filters, _preset_arg, _prepare_out,
-                     _run_driver, _seeds_args, _with_preset)
+                     _run_driver, _seeds_args, _unsaved, _with_preset)
 
 __all__ = ["cmd_sweep", "cmd_reproduce", "cmd_plot"]
 
@@ -33,7 +33,7 @@ def cmd_sweep(args) -> int:
     failed = [r for r in records if r["status"] != "ok"]
     if failed:
         warn(f"{len(failed)} run(s) failed; first: {failed[0]['filter']}: {failed[0].get('reason', '')}")
-    return 1 if failed else 0
+    return 1 if failed or _unsaved(records) else 0
 
 
 def cmd_reproduce(args) -> int:

@@ -108,6 +108,7 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
     Returns
     -------
     list of dict
+        A record that could not be written keeps its result and says why under ``"unsaved"``.
 
     Raises
     ------
@@ -117,7 +118,11 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
     from .._validate import check_int
 
     workers = check_int(workers, "workers", lo=1)
+    if scheduler and executor != "dask":
+        raise ValueError("--scheduler applies to --executor dask only")
     plans = prepare(specs)
+    if store is not None:
+        store.check_writable()
     records: dict[int, dict] = {}
     todo: list[int] = []
     first: dict[str, int] = {}      # a run listed twice (same hash) is computed once: its copies follow it
@@ -152,9 +157,12 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
         result = rec.pop("result", None)
         particles = rec.pop("particles", None)
         if store is not None:
-            if particles is not None:
-                store.write_particles(plan.key, particles, rec.get("truth"))
-            store.write(rec)
+            try:
+                if particles is not None:
+                    store.write_particles(plan.key, particles, rec.get("truth"))
+                store.write(rec)
+            except OSError as exc:   # the result stays in memory, and says where it could not go
+                rec["unsaved"] = f"{store.path(plan.key)}: {exc.strerror or exc}"
         counts["done"] += 1
         counts["failed"] += rec["status"] != "ok"
         if result is not None:

@@ -9,6 +9,7 @@ never a hole; it is redone on the next invocation. A file that is not a readable
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -114,6 +115,23 @@ class ResultStore:
         rec = self.get(key)
         return rec is not None and rec.get("status") == "ok" and rec.get("hash") == key
 
+    def check_writable(self) -> None:
+        """Create ``runs/`` if needed and prove it writable, before any work.
+
+        Raises
+        ------
+        ValueError
+            One line naming the folder and why it cannot be written.
+        """
+        try:
+            self.runs.mkdir(parents=True, exist_ok=True)
+            probe = self.runs / f".write-test-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise ValueError(f"the result store {str(self.runs)!r} is not a writable folder: "
+                             f"{exc.strerror or exc}") from None
+
     def write(self, record: dict[str, Any]) -> Path:
         """Write a record atomically (a temporary file, flushed, then renamed).
 
@@ -131,11 +149,16 @@ class ResultStore:
         p = self.path(record["hash"])
         tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
         text = json.dumps({"schema": RECORD_SCHEMA, **record}, indent=1, default=_jsonable, allow_nan=True)
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
+        try:
+            with open(tmp, "w") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, p)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            raise
         return p
 
     def particles_path(self, key: str) -> Path:

@@ -1,0 +1,68 @@
+"""Outputs are never lost or overwritten, bad files are one line, odd runs are marked. Each test names the
+failure it guards against."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import genfilter as gf
+from genfilter.cli import main
+from genfilter.experiment.driver import run_specs
+from genfilter.experiment.spec import RunSpec
+from genfilter.experiment.store import ResultStore
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path / "cache"))
+
+
+def _spec(**kw) -> RunSpec:
+    return RunSpec(**{"model": "quadratic", "filter": "enkf", "n_particles": 50, "n_steps": 2,
+                      "model_params": {"dim": 2}, "reference_size": 2000, **kw})
+
+
+_RUN = ["run", "--model", "quadratic", "--dim", "2", "--filter", "enkf", "-N", "50", "--steps", "2",
+        "--reference-size", "2000"]
+
+
+def _one_error_line(capsys) -> str:
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("genfilter: error: "), err
+    return err[0]
+
+
+# -- the store is checked before any work; a failed write keeps the result ------------------------------
+def test_an_unwritable_runs_folder_is_refused_before_any_run(tmp_path, capsys, monkeypatch):
+    """``--out`` was probed, ``runs/`` was not: a ``runs`` that is a file (or read-only) gave a 22-line
+    FileExistsError traceback after the whole run. Now one line before the reference is computed."""
+    monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "runs").write_text("")
+    assert main([*_RUN, "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert str(out / "runs") in line and "not a writable folder" in line, line
+    with pytest.raises(ValueError, match="not a writable folder"):
+        run_specs([_spec()], ResultStore(out))
+
+
+def test_a_write_that_fails_after_the_run_keeps_the_result_and_says_where(tmp_path, capsys, monkeypatch):
+    """A record write that fails once the run is done (disk full, permissions changed) raised a
+    PermissionError traceback and lost the finished result. Now the record comes back with its summary
+    and ``unsaved`` naming the file; the command prints the table, one line why, and exits 1."""
+    def refuse(self, record):
+        raise PermissionError(13, "Permission denied", str(self.path(record["hash"])))
+
+    monkeypatch.setattr(ResultStore, "write", refuse)
+    (rec,) = run_specs([_spec()], ResultStore(tmp_path / "api"))
+    assert rec["status"] == "ok" and np.isfinite(rec["summary"]["error"])
+    assert rec["unsaved"].startswith(str(tmp_path / "api" / "runs")) and "Permission denied" in rec["unsaved"]
+    out = tmp_path / "o"
+    assert main([*_RUN, "--out", str(out)]) == 1
+    cap = capsys.readouterr()
+    assert "enkf" in cap.out and "Traceback" not in cap.err
+    assert "could not store the run enkf N=50 seed 0" in cap.err and "Permission denied" in cap.err
+    assert json.loads((out / "run.json").read_text())[0]["status"] == "ok"
