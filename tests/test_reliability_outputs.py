@@ -66,3 +66,24 @@ def test_a_write_that_fails_after_the_run_keeps_the_result_and_says_where(tmp_pa
     assert "enkf" in cap.out and "Traceback" not in cap.err
     assert "could not store the run enkf N=50 seed 0" in cap.err and "Permission denied" in cap.err
     assert json.loads((out / "run.json").read_text())[0]["status"] == "ok"
+
+
+# -- assimilate never overwrites ---------------------------------------------------------------------
+def test_a_second_assimilate_into_one_folder_is_refused_unless_overwrite(tmp_path, capsys):
+    """A second ``genfilter assimilate`` into the same ``--out`` replaced the first run's ensembles,
+    record and figure without a word. Now it is refused, naming what is there, and nothing is touched;
+    ``--overwrite`` replaces them."""
+    obs = tmp_path / "obs.csv"
+    obs.write_text("y1\n0.1\n0.2\n0.3\n")
+    out = tmp_path / "o"
+    cmd = ["assimilate", "--model", "quadratic", "--model-param", "dim=2", "--observations", str(obs),
+           "--filter", "enkf", "--out", str(out)]
+    assert main([*cmd, "-N", "50"]) == 0
+    first = (out / "assimilate.json").read_bytes()
+    capsys.readouterr()
+    assert main([*cmd, "-N", "60"]) == 2
+    line = _one_error_line(capsys)
+    assert "already holds an assimilation (assimilate.json" in line and "--overwrite" in line, line
+    assert (out / "assimilate.json").read_bytes() == first
+    assert main([*cmd, "-N", "60", "--overwrite"]) == 0
+    assert json.loads((out / "assimilate.json").read_text())["config"]["n_particles"] == 60

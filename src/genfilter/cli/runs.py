@@ -11,6 +11,8 @@ from .common import (KEY_VALUE_RULES, UsageError, _at_least, _executor, _filters
 
 __all__ = ["cmd_run", "cmd_compare", "cmd_assimilate"]
 
+_ASSIMILATE_OUTPUTS = ("assimilate.json", "ensembles.nc", "ensembles.npz", "density.png")
+
 
 def _model_params(args) -> dict[str, Any]:
     params: dict[str, Any] = {}
@@ -130,7 +132,12 @@ def cmd_assimilate(args) -> int:
     if flt.requires_likelihood and not model.has_likelihood:
         raise UsageError(f"filter {name!r} needs a model with log_likelihood; {model.name!r} has none")
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(model.name)).strip("_") or "model"
-    out = _prepare_out(Path(args.out or f"results/assimilate-{safe}-{name}-N{n_particles}-s{args.seed}"))
+    out = Path(args.out or f"results/assimilate-{safe}-{name}-N{n_particles}-s{args.seed}")
+    held = [f for f in _ASSIMILATE_OUTPUTS if (out / f).exists()] if out.is_dir() else []
+    if held and not args.overwrite:
+        raise UsageError(f"--out {str(out)!r} already holds an assimilation ({', '.join(held)}); give another "
+                         "--out, or --overwrite to replace it")
+    out = _prepare_out(out)
     set_threads(args.threads)
     state = state_names(model)
     config = {"model": {"spec": args.model, "params": model_params, "config": model.config()},
@@ -224,5 +231,7 @@ def add_assimilate(sub) -> None:
     p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (learned filters)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")
-    p.add_argument("--out", default=None, help="output folder (default results/assimilate-MODEL-FILTER-NN-sSEED)")
+    p.add_argument("--out", default=None, help="output folder (default results/assimilate-MODEL-FILTER-NN-sSEED); "
+                                                "one that holds an earlier assimilation is refused")
+    p.add_argument("--overwrite", action="store_true", help="replace the assimilation already in --out")
     p.set_defaults(func=cmd_assimilate)
