@@ -87,3 +87,24 @@ def test_a_second_assimilate_into_one_folder_is_refused_unless_overwrite(tmp_pat
     assert (out / "assimilate.json").read_bytes() == first
     assert main([*cmd, "-N", "60", "--overwrite"]) == 0
     assert json.loads((out / "assimilate.json").read_text())["config"]["n_particles"] == 60
+
+
+# -- observation time axes must increase, in every format -------------------------------------------
+@pytest.mark.parametrize("times,match", [
+    ([0.5, 0.3, 0.1, 0.2], r"time coordinate 'time', index 1: time 0.3 is not after the previous one, 0.5"),
+    ([1.0, 2.0, 2.0, 3.0], r"index 2: time 2.0 is not after the previous one, 2.0"),
+    ([1.0, np.nan, 3.0, 4.0], r"index 1: the time is missing"),
+    (np.array(["2024-01-02", "2024-01-01", "2024-01-03", "2024-01-04"], dtype="datetime64[ns]"), r"index 1: time"),
+])
+def test_a_netcdf_time_axis_that_does_not_increase_is_refused(tmp_path, times, match):
+    """A NetCDF whose time axis went down (0.5, 0.3, 0.1, 0.2) was accepted, and the stored ensembles' time
+    axis became that; the CSV reader refuses it. Now every format refuses it, naming the index."""
+    xr = pytest.importorskip("xarray")
+    path = tmp_path / "obs.nc"
+    xr.Dataset({"observations": (("time", "observed"), np.zeros((4, 1)))}, coords={"time": times}).to_netcdf(path)
+    with pytest.raises(ValueError, match=match) as exc:
+        gf.io.read_observations(path, 1)
+    assert str(path) in str(exc.value)
+    good = tmp_path / "good.nc"
+    xr.Dataset({"observations": (("time", "observed"), np.zeros((3, 1)))}, coords={"time": [0.1, 0.2, 0.4]}).to_netcdf(good)
+    assert list(gf.io.read_observations(good, 1).time) == [0.1, 0.2, 0.4]

@@ -113,6 +113,23 @@ def _times(cells: list[tuple[int, str]], path, column: int, name: str) -> np.nda
     return t
 
 
+def _increasing(path, t: np.ndarray, name: str) -> None:
+    """A time coordinate (numbers or datetimes) that is defined everywhere and strictly increasing, as the CSV
+    reader requires of its time column; else one line naming the index."""
+    where = f"time coordinate {name!r}"
+    if t.dtype.kind not in "iufM":
+        _fail(path, where, f"holds {t.dtype} values, not numbers or dates")
+    bad = np.isnat(t) if t.dtype.kind == "M" else ~np.isfinite(t)
+    if bad.any():
+        _fail(path, f"{where}, index {int(np.argmax(bad))}", "the time is missing or not finite")
+    if len(t) > 1:
+        down = np.diff(t) <= (np.timedelta64(0) if t.dtype.kind == "M" else 0)
+        if down.any():
+            i = int(np.argmax(down)) + 1
+            _fail(path, f"{where}, index {i}", f"time {t[i]} is not after the previous one, {t[i - 1]}; "
+                                                "times must increase")
+
+
 def _read_csv(path: Path) -> ObservationSeries:
     with open(path, newline="", encoding="utf-8-sig") as fh:
         text = fh.read()
@@ -270,6 +287,7 @@ def _read_netcdf(path: Path) -> ObservationSeries:
         if tdim in var.coords:
             t = np.asarray(var[tdim].values)
             time_name = str(tdim)
+            _increasing(path, t, time_name)
             if t.dtype.kind == "f" and np.all(t == np.round(t)) and np.abs(t).max(initial=0) < 2**31 - 1:
                 t = t.astype(np.int32)
         else:
