@@ -108,3 +108,25 @@ def test_a_netcdf_time_axis_that_does_not_increase_is_refused(tmp_path, times, m
     good = tmp_path / "good.nc"
     xr.Dataset({"observations": (("time", "observed"), np.zeros((3, 1)))}, coords={"time": [0.1, 0.2, 0.4]}).to_netcdf(good)
     assert list(gf.io.read_observations(good, 1).time) == [0.1, 0.2, 0.4]
+
+
+# -- preset files of the wrong shape -----------------------------------------------------------------
+@pytest.mark.parametrize("data,match", [
+    ([1, 2], "expected a JSON object .*, got a list"),
+    ({"filters": {"otf": 5}}, "the entry of filter 'otf' must be an object .*, got a number"),
+    ({"filters": ["otf"]}, '"filters" must be an object'),
+    ({"filters": {"otf": {"params": [1]}}}, '"params" of filter \'otf\' must be an object'),
+])
+@pytest.mark.parametrize("filt", ["enkf", "otf"])
+def test_a_preset_file_of_the_wrong_shape_is_one_line_naming_it(tmp_path, capsys, monkeypatch, data, match, filt):
+    """A preset that is a JSON list, or ``{"filters": {"otf": 5}}``, ended in an AttributeError traceback
+    ('list' object has no attribute 'get'). Now one line names the file and the shape expected."""
+    monkeypatch.setattr(gf.reference, "compute", lambda *a, **k: pytest.fail("reference computed"))
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    assert main([*_RUN[:6], filt, *_RUN[7:], "--preset", str(path), "--out", str(tmp_path / "o")]) == 2
+    line = _one_error_line(capsys)
+    import re
+    assert str(path) in line and re.search(match, line), line
+    with pytest.raises(ValueError, match=match):
+        gf.filters.make("otf", preset=str(path))

@@ -32,9 +32,35 @@ def read_preset(preset: str) -> dict[str, Any]:
         shipped = sorted(q.stem for q in HERE.glob("*.json"))
         raise ValueError(f"unknown preset {preset!r}; shipped: {', '.join(shipped) or 'none'}, or give a JSON path")
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"preset {preset!r} ({path}) cannot be read: {exc}") from None
+    _check_shape(data, f"preset {preset!r} ({path})")
+    return data
+
+
+_SHAPE = '{"filters": {NAME: {"params": {KEY: VALUE}, ...}}}'
+
+
+def _kind(v: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), "a number")
+
+
+def _check_shape(data: Any, what: str) -> None:
+    """``ValueError`` (one line naming ``what`` and the expected shape) unless ``data`` is a preset."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{what}: expected a JSON object {_SHAPE}, got {_kind(data)}")
+    filters = data.get("filters", {})
+    if not isinstance(filters, dict):
+        raise ValueError(f"{what}: \"filters\" must be an object of filter entries {_SHAPE}, got {_kind(filters)}")
+    for name, entry in filters.items():
+        if not isinstance(entry, dict):
+            raise ValueError(f"{what}: the entry of filter {name!r} must be an object with \"params\" {_SHAPE}, "
+                             f"got {_kind(entry)}")
+        if not isinstance(entry.get("params", {}), dict):
+            raise ValueError(f"{what}: \"params\" of filter {name!r} must be an object of settings {_SHAPE}, "
+                             f"got {_kind(entry['params'])}")
 
 
 def load_preset(name: str, preset: str, params_cls) -> Any:
