@@ -130,3 +130,59 @@ def test_a_preset_file_of_the_wrong_shape_is_one_line_naming_it(tmp_path, capsys
     assert str(path) in line and re.search(match, line), line
     with pytest.raises(ValueError, match=match):
         gf.filters.make("otf", preset=str(path))
+
+
+# -- command-line options that were silently ignored or miscounted ------------------------------------
+def test_scheduler_without_dask_is_refused(tmp_path, capsys):
+    """``--scheduler tcp://...`` without ``--executor dask`` ran locally without a word."""
+    assert main([*_RUN, "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
+    assert "--scheduler applies to --executor dask only" in _one_error_line(capsys)
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(ValueError, match="--executor dask only"):
+        run_specs([_spec()], None, scheduler="tcp://127.0.0.1:1")
+
+
+@pytest.mark.parametrize("make", [False, True])
+def test_report_only_on_a_folder_without_runs_says_so_and_creates_nothing(tmp_path, capsys, make):
+    """``reproduce --report-only`` on a missing or empty folder printed "no path specified" and left
+    empty tables and figure folders behind."""
+    out = tmp_path / "r"
+    if make:
+        (out / "runs").mkdir(parents=True)
+    assert main(["reproduce", "--report-only", "--out", str(out)]) == 2
+    line = _one_error_line(capsys)
+    assert "no stored runs" in line and ("empty" if make else "no such folder") in line, line
+    assert sorted(p.name for p in tmp_path.rglob("*")) == (["r", "runs"] if make else [])
+
+
+def test_budget_help_says_which_levels_and_why_any_integer():
+    """``--budget 3`` ran while the help listed the levels 0, 1, 4, 16 only; the level scales the online
+    iterations linearly, so every integer is a budget, and the help now says so."""
+    from genfilter.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for cmd in ("run", "compare", "assimilate", "bench"):
+        (act,) = [a for a in sub[cmd]._actions if a.dest == "budget"]
+        assert "any integer >= 0" in act.help and "0, 1, 4, 16" in act.help, (cmd, act.help)
+
+
+def test_the_tuning_counter_counts_a_resumed_study_as_the_loop_does():
+    """A resumed study with a killed trial (failed by the heartbeat, not counted by the loop) printed
+    "4/4 done" with one trial still to run, and paced the ETA by the trials of earlier sessions."""
+    optuna = pytest.importorskip("optuna")
+    from optuna.trial import TrialState, create_trial
+
+    from genfilter.experiment.tune import _announce
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    study = optuna.create_study()
+    dist = {"x": optuna.distributions.FloatDistribution(0, 1)}
+    for value in (0.3, 0.2):
+        study.add_trial(create_trial(params={"x": value}, distributions=dist, value=value))
+    study.add_trial(create_trial(params={"x": 0.5}, distributions=dist, state=TrialState.FAIL))   # killed
+    initial = frozenset(t.number for t in study.trials)
+    seen = set(initial)
+    study.add_trial(create_trial(params={"x": 0.1}, distributions=dist, value=0.1))
+    msgs: list[str] = []
+    _announce(study, seen, msgs.append, 4, __import__("time").perf_counter() - 60.0, initial=initial)
+    assert len(msgs) == 1 and "3/4 done" in msgs[0] and "ETA 1.0 min" in msgs[0], msgs

@@ -4,7 +4,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .common import (KEY_VALUE_RULES, UsageError, _at_least, _chosen_seeds, _executor, _filters, _parse_sets,
+from .common import (BUDGET_HELP, KEY_VALUE_RULES, UsageError, _at_least, _chosen_seeds, _executor, _filters,
+                     _parse_sets,
                      _preset_arg, _prepare_out, _run_driver, _seeds_args, _with_preset)
 
 __all__ = ["cmd_bench"]
@@ -100,7 +101,7 @@ def add_bench(sub) -> None:
                    help="several state dimensions: error/floor and online s/step against n, with their log-log slope")
     p.add_argument("--steps", type=_at_least(1, "steps"), default=20)
     _seeds_args(p, "1 (seed 0): the truths to average over")
-    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (default: each filter's own)")
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help=BUDGET_HELP + "; default: each filter's own")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help=f"as for compare: filter.key=value for one filter; {KEY_VALUE_RULES}")
     _preset_arg(p)

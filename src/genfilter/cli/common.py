@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["UsageError", "SEEDS_HELP", "KEY_VALUE_RULES"]
+__all__ = ["UsageError", "SEEDS_HELP", "KEY_VALUE_RULES", "BUDGET_HELP"]
 
 
 class UsageError(ValueError):
@@ -38,6 +38,8 @@ def _at_least(lo: int, what: str):
 
 SEEDS_HELP = ("which seeds, the same in every command: K for the seeds 0..K-1, or the seeds themselves, A,B,C "
               "or A-B (inclusive); --seed S for one")
+# --budget: the level scales the online iterations linearly, so every level is meaningful, not only the paper's
+BUDGET_HELP = ("online budget level L: online_iters = L x the filter's iterations per level, so any integer >= 0 is a budget (0 freezes the spin-up network); the paper's levels are 0, 1, 4, 16")
 # what every key=value option accepts (genfilter.params.parse_pairs, parse_value)
 KEY_VALUE_RULES = "booleans true/false or 1/0 (any case); a key at most once"
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .common import (KEY_VALUE_RULES, UsageError, _at_least, _executor, _filters, _parse_sets, _preset_arg,
+from .common import (BUDGET_HELP, KEY_VALUE_RULES, UsageError, _at_least, _executor, _filters, _parse_sets, _preset_arg,
                      _preset_of, _prepare_out, _run_driver, _unsaved)
 
 __all__ = ["cmd_run", "cmd_compare", "cmd_assimilate"]
@@ -180,7 +180,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-N", type=_at_least(2, "N"), default=1000, help="ensemble size")
     p.add_argument("--steps", type=_at_least(1, "steps"), default=None, help="analysis steps (default: the model's)")
     p.add_argument("--seed", type=_at_least(0, "seed"), default=0)
-    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (0, 1, 4, 16)")
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help=BUDGET_HELP)
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="set a hyper-parameter; filter.key=value for one filter (over a plain key); "
                         f"{KEY_VALUE_RULES}; repeatable")
@@ -228,7 +228,7 @@ def add_assimilate(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="set a filter hyper-parameter; "
                                                                        f"{KEY_VALUE_RULES}; repeatable")
     _preset_arg(p)
-    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help="online budget level (learned filters)")
+    p.add_argument("--budget", type=_at_least(0, "budget"), default=None, help=BUDGET_HELP)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--threads", type=_at_least(1, "threads"), default=None, help="PyTorch threads (default: all cores)")
     p.add_argument("--out", default=None, help="output folder (default results/assimilate-MODEL-FILTER-NN-sSEED); "

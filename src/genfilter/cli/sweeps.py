@@ -57,7 +57,12 @@ def cmd_reproduce(args) -> int:
             for name, v in est["sweeps"].items():
                 print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
         return 0
-    out = _prepare_out(Path(args.out or f"results/reproduce-{args.profile}"))
+    out = Path(args.out or f"results/reproduce-{args.profile}")
+    if args.report_only and not any((out / "runs").glob("*.json")):
+        raise UsageError(f"reproduce --report-only: no stored runs in {str(out / 'runs')!r} "
+                         f"({'empty' if (out / 'runs').is_dir() else 'no such folder'}); run reproduce first, "
+                         "or give the --out of an earlier one")
+    out = _prepare_out(out)
     set_threads(args.threads)
     _, specs = plan(args.profile, seeds=seeds, filters=filters, device=args.device)
     prepare(specs)

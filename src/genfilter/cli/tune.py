@@ -213,7 +213,7 @@ def add_tune(sub) -> None:
     p.add_argument("action", nargs="?", choices=("stage1", "stage2", "report", "preset", "check"))
     p.add_argument("--show-space", metavar="FILTER", default=None, help="print FILTER's search spaces and exit")
     p.add_argument("--filter", default=None)
-    p.add_argument("--budget", type=_at_least(1, "budget"), default=None, help="stage 2: the level (1, 4, 16)")
+    p.add_argument("--budget", type=_at_least(1, "budget"), default=None, help="stage 2: the budget level L >= 1 (online_iters = L x the filter's iterations per level, so any integer works; the paper's levels are 1, 4, 16)")
     p.add_argument("--model", default="quadratic")
     p.add_argument("--dim", type=_at_least(1, "dim"), default=10)
     p.add_argument("-N", type=_at_least(2, "N"), default=10_000)

@@ -326,7 +326,7 @@ def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE,
     if todo == 0:
         return study
     seen = {t.number for t in study.get_trials(deepcopy=False) if t.state.is_finished()}
-    start = time.perf_counter()
+    initial, start = frozenset(seen), time.perf_counter()
     if workers <= 1:
         objective = _objective(setup, Scorer(setup))
         from .._torch import set_threads
@@ -334,7 +334,7 @@ def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE,
         set_threads(threads)
         while _remaining(study, n_trials) > 0:
             study.optimize(objective, n_trials=1, catch=CAUGHT)
-            _announce(study, seen, progress, n_trials, start)
+            _announce(study, seen, progress, n_trials, start, initial)
         return study
     ctx = mp.get_context("spawn")
     procs = [ctx.Process(target=_worker, args=(setup, storage, sampler, n_trials, threads, k + 1))
@@ -344,21 +344,22 @@ def optimize(setup: TuneSetup, n_trials: int, *, storage: str = DEFAULT_STORAGE,
     try:
         while any(p.is_alive() for p in procs):
             time.sleep(2.0)
-            _announce(study, seen, progress, n_trials, start)
+            _announce(study, seen, progress, n_trials, start, initial)
     finally:
         for p in procs:
             if p.is_alive():
                 p.terminate()
         for p in procs:
             p.join()
-    _announce(study, seen, progress, n_trials, start)
+    _announce(study, seen, progress, n_trials, start, initial)
     bad = [p.exitcode for p in procs if p.exitcode not in (0, None)]
     if bad and _remaining(study, n_trials) > 0:
         raise RuntimeError(f"tuning worker(s) exited with code(s) {bad}")
     return study
 
 
-def _announce(study, seen: set, progress, n_trials: int, start: float) -> None:
+def _announce(study, seen: set, progress, n_trials: int, start: float, initial: frozenset = frozenset()) -> None:
+    """Report each newly finished trial; ``initial``: the trials finished before this session (resumed)."""
     if not progress:
         return
     trials = study.get_trials(deepcopy=False)
@@ -372,9 +373,10 @@ def _announce(study, seen: set, progress, n_trials: int, start: float) -> None:
             what = f"aa-SW2 {t.value:.4f} (error/floor {t.user_attrs.get('ratio', float('nan')):.2f})"
         else:
             what = f"{t.state.name.lower()}: {t.user_attrs.get('failed', t.system_attrs.get('fail_reason', ''))}"
-        done = len(finished)
-        eta = (time.perf_counter() - start) / max(1, len(seen & {x.number for x in finished})) * max(0, n_trials - done)
-        progress(f"trial {t.number} {what}; best {best:.4f}; {done}/{n_trials} done, ETA {eta / 60:.1f} min")
+        todo = _remaining(study, n_trials)     # counts as the loop does: a killed trial is not done
+        ran = sum(x.number not in initial for x in finished)   # this session's trials pace the ETA
+        eta = (time.perf_counter() - start) / max(1, ran) * todo
+        progress(f"trial {t.number} {what}; best {best:.4f}; {n_trials - todo}/{n_trials} done, ETA {eta / 60:.1f} min")
 
 
 def _best_value(study) -> float:
