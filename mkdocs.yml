@@ -75,6 +75,14 @@ validation:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Examples:
+      - examples/index.md
+      - Quick start: examples/quick-start.md
+      - Your own model: examples/own-model.md
+      - Your own data: examples/own-data.md
+      - Your own filter: examples/own-filter.md
+      - A sweep to pandas: examples/sweep-to-pandas.md
+      - Dask: examples/dask.md
   - User guide:
       - Models: guide/models.md
       - Filters:

@@ -7,8 +7,8 @@ truth's side, <x_block, truth_block> > 0. Exact Bayes on the filter's own ensemb
 it is, up to the sampling noise of N particles; so its change at each analysis is the analysis map's
 error, and the change at each forecast is the dynamics' (about the sampling noise where measured).
 
-    python examples/mode_weights.py --filter otf --seed 0
-    python examples/mode_weights.py --filter otf --seed 0 --set members=4 --set online_iters=12
+    python benchmarks/diagnostics/mode_weights.py --filter otf --seed 0
+    python benchmarks/diagnostics/mode_weights.py --filter otf --seed 0 --set members=4 --set online_iters=12
 
 prints, per step, each block's weight after the forecast and after the analysis, then the standard
 deviation of the changes and the mean distance from 1/2 (docs/notes/quadratic-cycle.md).
@@ -31,6 +31,7 @@ def truth_side_share(x: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
+    """Parse the options, run the filter with its forecasts kept, print the weights and their changes."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--filter", default="otf")
     ap.add_argument("--dim", type=int, default=10)

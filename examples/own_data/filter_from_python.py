@@ -1,11 +1,13 @@
 """Filter the recorded observations of examples/own_data with your own model, from Python.
 
-    python examples/own_data/filter_from_python.py      # writes results/examples/own_data/
+    python examples/own_data/filter_from_python.py          # writes results/examples/own_data/
+    python examples/own_data/filter_from_python.py --tiny   # N = 100 instead of 1000
 
 The same as the command line in README.md, step by step: load the model, read the CSV (a header
 row, a time column, empty or NaN rows for steps without data), filter, write the ensembles
 (NetCDF), a JSON record and the density figure.
 """
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +19,7 @@ from genfilter.models.loading import load_model, state_names
 from genfilter.plots import density_figure
 
 HERE = Path(__file__).resolve().parent
+N = 100 if "--tiny" in sys.argv else 1000
 
 
 def main() -> None:
@@ -30,9 +33,9 @@ def main() -> None:
     names = state_names(model)
     for name, params in (("enkf", {}), ("sir", {})):   # learned filters too, e.g. ("fmf", {"spinup_iters": 500})
         flt = gf.filters.make(name, seed=0, **params)
-        res = gf.assimilate(model, flt, series.values, n_particles=1000, seed=0)   # keep="moments" for long series
+        res = gf.assimilate(model, flt, series.values, n_particles=N, seed=0)   # keep="moments" for long series
         config = {"model": {"spec": "model.py:Pendulum", "params": {"dt": 0.1}, "config": model.config()},
-                  "filter": {"name": name, "params": flt.params.as_dict()}, "n_particles": 1000, "seed": 0,
+                  "filter": {"name": name, "params": flt.params.as_dict()}, "n_particles": N, "seed": 0,
                   "observations": {"file": str(series.source)}}
         ens = write_ensembles(res, series, out / f"{name}.nc", config=config, names=names)
         write_record(res, series, out / f"{name}.json", config=config, names=names)
