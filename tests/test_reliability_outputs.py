@@ -3,6 +3,7 @@ failure it guards against."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,3 +187,128 @@ def test_the_tuning_counter_counts_a_resumed_study_as_the_loop_does():
     msgs: list[str] = []
     _announce(study, seen, msgs.append, 4, __import__("time").perf_counter() - 60.0, initial=initial)
     assert len(msgs) == 1 and "3/4 done" in msgs[0] and "ETA 1.0 min" in msgs[0], msgs
+
+
+# -- two processes on one store do not compute the same run -------------------------------------------
+def _lock(store: ResultStore, key: str, pid: int) -> Path:
+    import socket
+
+    store.runs.mkdir(parents=True, exist_ok=True)
+    path = store.runs / f"{key}.lock"
+    path.write_text(f"{pid} {socket.gethostname()}\n")
+    return path
+
+
+def test_a_run_another_process_is_computing_is_waited_for_not_computed_twice(tmp_path, monkeypatch):
+    """Two sweeps on one ``--out`` both computed every run (each saw no record yet). Now a run holds
+    ``runs/<hash>.lock`` while it is computed: the second process waits and takes the first's record."""
+    import shutil
+    import subprocess
+    import sys
+    import threading
+
+    from genfilter.experiment import driver
+
+    first = ResultStore(tmp_path / "a")
+    (done,) = run_specs([_spec()], first)
+    store = ResultStore(tmp_path / "b")
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])   # a live process
+    try:
+        lock = _lock(store, done["hash"], other.pid)
+        monkeypatch.setattr(driver, "LOCK_POLL", 0.02)
+        monkeypatch.setattr(driver, "execute", lambda *a, **k: pytest.fail("computed a run another process holds"))
+        got: list = []
+        waiter = threading.Thread(target=lambda: got.extend(run_specs([_spec()], store)))
+        waiter.start()
+        __import__("time").sleep(0.5)
+        assert waiter.is_alive() and not got          # waiting, not computing
+        shutil.copy(first.path(done["hash"]), store.path(done["hash"]))   # the other process stores it
+        lock.unlink()
+        waiter.join(timeout=30)
+    finally:
+        other.kill()
+        other.wait()
+    (rec,) = got
+    assert rec["waited"] and rec["skipped"] and rec["summary"] == done["summary"]
+
+
+def test_a_lock_left_by_a_dead_process_is_reclaimed(tmp_path):
+    """A sweep killed mid-run leaves its lock: the next one (on this host) sees the pid is gone and runs it."""
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    store = ResultStore(tmp_path)
+    (probe,) = run_specs([_spec()], ResultStore(tmp_path / "probe"))
+    lock = _lock(store, probe["hash"], dead.pid)
+    (rec,) = run_specs([_spec()], store)
+    assert rec["status"] == "ok" and not rec.get("skipped") and store.has(rec["hash"])
+    assert not lock.exists() and not list(store.runs.glob("*.lock"))
+
+
+# -- warnings on the command line: one line each, repeats counted ---------------------------------------
+@pytest.fixture
+def registered():
+    added = []
+
+    def add(name, cls):
+        gf.filters.register(name, cls)
+        added.append(name)
+
+    yield add
+    for name in added:
+        gf.filters._REGISTRY.pop(name, None)
+
+
+class _Noisy(gf.filters.Filter):
+    """An EnKF-free identity analysis that warns twice at every step, as a learned filter extrapolating
+    and a model overflowing would."""
+
+    name = "noisy"
+    Params = gf.params.Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        import warnings
+
+        warnings.warn(f"filter 'noisy', analysis step {self.step}: the observation lies far out",
+                      gf.filters.ExtrapolationWarning, stacklevel=2)
+        np.log(np.zeros(1) - 1.0)   # numpy's RuntimeWarning: invalid value
+        return x
+
+
+def _no_source_lines(err: str) -> None:
+    assert "warnings.warn(" not in err and "np.log(" not in err and ".py:" not in err, err
+
+
+def test_a_runs_warnings_are_one_line_each_and_counted(registered, tmp_path, capsys):
+    """ExtrapolationWarning and numpy RuntimeWarning printed Python's two-line form (file:line, then the
+    source line) at every step. Now each is one line with its count, kept in the run record too."""
+    registered("noisy", _Noisy)
+    out = tmp_path / "o"
+    assert main([*_RUN[:6], "noisy", *_RUN[7:], "--steps", "3", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    _no_source_lines(err)
+    lines = [ln for ln in err.splitlines() if ln.startswith("genfilter: warning:")]
+    assert len(lines) == 2, lines
+    assert "ExtrapolationWarning: filter 'noisy', analysis step 1" in lines[0] and "(3 times)" in lines[0]
+    assert "RuntimeWarning: invalid value" in lines[1] and "(3 times)" in lines[1]
+    (rec,) = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
+    assert [(w["category"], w["count"]) for w in rec["warnings"]] == [("ExtrapolationWarning", 3),
+                                                                      ("RuntimeWarning", 3)]
+
+
+def test_warnings_outside_the_driver_are_one_line_and_their_repeats_counted(registered, tmp_path, capsys):
+    """The same in ``assimilate``, which runs the cycle itself: the first of each warning is one line, and
+    one line at the end says how many times it came."""
+    registered("noisy", _Noisy)
+    obs = tmp_path / "obs.csv"
+    obs.write_text("y1\n0.1\n0.2\n0.3\n0.4\n")
+    assert main(["assimilate", "--model", "quadratic", "--model-param", "dim=2", "--observations", str(obs),
+                 "--filter", "noisy", "-N", "30", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    _no_source_lines(err)
+    lines = [ln for ln in err.splitlines() if ln.startswith("genfilter: warning:")]
+    assert len(lines) == 4, lines
+    assert lines[0].startswith("genfilter: warning: ExtrapolationWarning: filter 'noisy', analysis step 1")
+    assert "the ExtrapolationWarning above came 4 times" in lines[2] and "RuntimeWarning above came 4" in lines[3]

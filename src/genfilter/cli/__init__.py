@@ -16,6 +16,7 @@ import argparse
 import signal
 import sys
 import threading
+import warnings
 from typing import Sequence
 
 from .common import _CREATED, _Parser, _check_scheduler, _remove_unused_out
@@ -44,6 +45,21 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def _with_warnings(func, args) -> int:
+    """``func(args)`` with each warning one line (no source line), repeats counted (console.WarningTally)."""
+    from .console import WarningTally
+
+    tally = WarningTally()
+    with warnings.catch_warnings():
+        warnings.showwarning = tally
+        warnings.filterwarnings("always", category=UserWarning)
+        warnings.filterwarnings("always", category=RuntimeWarning)
+        try:
+            return func(args)
+        finally:
+            tally.summary()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``genfilter`` command on ``argv`` (default: ``sys.argv[1:]``) and return its exit status."""
     _CREATED.clear()
@@ -56,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "reproduce":
             args.profile_given = args.profile is not None
             args.profile = args.profile or "quick"
-        return args.func(args)
+        return _with_warnings(args.func, args)
     except ValueError as exc:  # UsageError included: bad input, one line
         _remove_unused_out()
         print(f"genfilter: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)

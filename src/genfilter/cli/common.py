@@ -217,12 +217,14 @@ def _run_driver(specs, out: Path | None, args, *, keep: bool) -> list[dict]:
     from ..experiment.store import ResultStore
 
     _check_scheduler(args)
-    store = ResultStore(out) if out is not None else None
-    if store is not None:
-        store.check_writable()   # runs/ itself, not only --out, before any work
     specs = _runnable(specs, args)
     set_threads(args.threads)
     prepare(specs)  # every spec resolved (bad --set, --device, sizes) before the reference is computed
+    store = ResultStore(out) if out is not None else None
+    if store is not None:
+        if not store.runs.exists():
+            _CREATED.append(store.runs)
+        store.check_writable()   # runs/ itself, not only --out, before any work
     with progress_bar() as prog:
         records = run_specs(specs, store, workers=args.workers, threads=args.threads, keep=keep,
                             executor=getattr(args, "executor", "local"), scheduler=getattr(args, "scheduler", None),

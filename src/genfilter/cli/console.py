@@ -5,12 +5,43 @@ import math
 import sys
 from typing import Any
 
-__all__ = ["progress_bar", "table", "DriverProgress", "warn"]
+__all__ = ["progress_bar", "table", "DriverProgress", "warn", "WarningTally", "run_warnings"]
 
 
 def warn(message: str) -> None:
     """Print ``genfilter: message`` on stderr."""
     print(f"genfilter: {message}", file=sys.stderr)
+
+
+class WarningTally:
+    """A ``warnings.showwarning`` for the command line: one line per warning, its category and message
+    without Python's source line; the same warning again (same category and place) is counted, and
+    :meth:`summary` prints the counts."""
+
+    def __init__(self) -> None:
+        self.seen: dict[tuple, list] = {}
+
+    def __call__(self, message, category, filename, lineno, file=None, line=None) -> None:
+        key = (category.__name__, filename, lineno)
+        if key in self.seen:
+            self.seen[key][1] += 1
+            return
+        text = str(message).splitlines()[0] if str(message) else ""
+        self.seen[key] = [text, 1]
+        warn(f"warning: {category.__name__}: {text}")
+
+    def summary(self) -> None:
+        """One line per warning that came more than once."""
+        for (cat, _, _), (text, n) in self.seen.items():
+            if n > 1:
+                warn(f"warning: the {cat} above came {n} times in all (first: {text[:80]})")
+
+
+def run_warnings(label: str, rec: dict) -> None:
+    """The warnings a run recorded (:func:`genfilter.experiment.spec.count_warnings`), one line each."""
+    for w in rec.get("warnings") or ():
+        times = f" ({w['count']} times)" if w.get("count", 1) > 1 else ""
+        warn(f"warning: {label}: {w['category']}: {w['message']}{times}")
 
 
 def progress_bar():
@@ -46,6 +77,8 @@ class DriverProgress:
         elif ev.kind == "step":
             p.update(self.tasks[id(ev.spec)], completed=ev.step, total=ev.n_steps)
         elif ev.kind in ("done", "skipped"):
+            if ev.kind == "done" and ev.record is not None:
+                run_warnings(label, ev.record)
             if id(ev.spec) in self.tasks:
                 t = self.tasks.pop(id(ev.spec))
                 if ev.total > 12:      # a sweep: keep the screen to the runs in flight

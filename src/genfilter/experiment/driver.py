@@ -2,7 +2,8 @@
 record per run out, each written to the store the moment its run ends.
 
 1. every spec is built and resolved first, so a bad value fails before any expensive work;
-2. runs already stored (``status == "ok"`` under the same hash) are skipped;
+2. runs already stored (``status == "ok"`` under the same hash) are skipped, and a run that another
+   process is computing on the same store (its lock, :meth:`ResultStore.lock`) is waited for;
 3. runs sharing a truth (model, its parameters, seed, steps, reference size) share one reference,
    computed once in this process (and cached on disk);
 4. the rest run in this process (``workers=1``) or in a pool of processes with one PyTorch thread
@@ -18,6 +19,8 @@ from .spec import RunSpec, execute
 from .store import ResultStore, config_hash
 
 __all__ = ["run_specs", "Event", "prepare"]
+
+LOCK_POLL = 1.0   # seconds between looks at a run that another process is computing
 
 
 @dataclass
@@ -86,6 +89,11 @@ def _reference(plan: _Planned, memo: dict, emit: Callable):
     return memo[plan.group]
 
 
+def _stored(store: ResultStore, plan: _Planned) -> bool:
+    """Whether ``plan``'s run is stored, with its ensembles where a figure wants them."""
+    return store.has(plan.key) and not (plan.spec.save_particles and not store.particles_path(plan.key).exists())
+
+
 def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, workers: int = 1,
               threads: int | None = None, keep: bool = False, executor: str = "local",
               scheduler: str | None = None, progress: Callable[[Event], None] | None = None) -> list[dict[str, Any]]:
@@ -132,9 +140,7 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
             copies[i] = first[plan.key]
             continue
         first[plan.key] = i
-        rec = store.get(plan.key) if store is not None and store.has(plan.key) else None
-        if rec is not None and plan.spec.save_particles and not store.particles_path(plan.key).exists():
-            rec = None   # stored, but its ensembles are wanted for a figure: run it again
+        rec = store.get(plan.key) if store is not None and _stored(store, plan) else None
         if rec is not None:   # one run may serve several sweeps (same hash): label it by this spec
             records[i] = {**rec, "skipped": True, "tag": plan.spec.tag}
         else:
@@ -168,56 +174,93 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
         if result is not None:
             rec["result"] = result
         records[i] = rec
+        if plan.key in held:
+            store.unlock(plan.key)
+            held.discard(plan.key)
         emit("done", plan.spec, rec)
 
-    if executor == "local" and (workers == 1 or len(todo) <= 1):
-        from .._torch import set_threads
+    def compute(todo: list[int]) -> None:
+        """Run the plans ``todo`` in this process or a pool, each record written as it ends."""
+        if executor == "local" and (workers == 1 or len(todo) <= 1):
+            from .._torch import set_threads
 
-        if threads is not None:
-            set_threads(threads)
-        for i in todo:
-            plan = plans[i]
-            ref = _reference(plan, memo, emit)
-            counts["running"] = 1
-            emit("start", plan.spec)
-            rec = execute(plan.spec, keep=keep, reference=ref,
-                          progress=lambda k, T, s=plan.spec: emit("step", s, step=k, n_steps=T))
-            counts["running"] = 0
-            finish(i, rec)
-    else:
-        from .executors import make_pool
+            if threads is not None:
+                set_threads(threads)
+            for i in todo:
+                plan = plans[i]
+                ref = _reference(plan, memo, emit)
+                counts["running"] = 1
+                emit("start", plan.spec)
+                rec = execute(plan.spec, keep=keep, reference=ref,
+                              progress=lambda k, T, s=plan.spec: emit("step", s, step=k, n_steps=T))
+                counts["running"] = 0
+                finish(i, rec)
+        else:
+            from .executors import make_pool
 
-        pool = make_pool(executor, min(workers, max(1, len(todo))), threads, scheduler) if todo else None
-        pending: dict = {}
-        n_workers = min(workers, max(1, len(todo)))
+            pool = make_pool(executor, min(workers, max(1, len(todo))), threads, scheduler) if todo else None
+            pending: dict = {}
+            n_workers = min(workers, max(1, len(todo)))
 
-        def collect(fut) -> None:
-            i = pending.pop(fut)
-            counts["running"] = min(n_workers, len(pending))
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a worker that died is a failed run
-                spec = plans[i].spec
-                rec = {"status": "failed", "filter": spec.filter, "seed": spec.seed, "n_particles": spec.n_particles,
-                       "reason": f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0]}
-            finish(i, rec)
-
-        try:
-            for i in sorted(todo, key=lambda i: str(plans[i].group)):   # one reference at a time, in the parent
-                ref = _reference(plans[i], memo, emit)
-                pending[pool.submit(plans[i].spec, ref, keep)] = i
+            def collect(fut) -> None:
+                i = pending.pop(fut)
                 counts["running"] = min(n_workers, len(pending))
-                emit("queued", plans[i].spec)
-                for fut in [f for f in pending if f.done()]:          # write what finished meanwhile
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker that died is a failed run
+                    spec = plans[i].spec
+                    rec = {"status": "failed", "filter": spec.filter, "seed": spec.seed, "n_particles": spec.n_particles,
+                           "reason": f"worker failed: {type(exc).__name__}: {exc}".splitlines()[0]}
+                finish(i, rec)
+
+            try:
+                for i in sorted(todo, key=lambda i: str(plans[i].group)):   # one reference at a time, in the parent
+                    ref = _reference(plans[i], memo, emit)
+                    pending[pool.submit(plans[i].spec, ref, keep)] = i
+                    counts["running"] = min(n_workers, len(pending))
+                    emit("queued", plans[i].spec)
+                    for fut in [f for f in pending if f.done()]:          # write what finished meanwhile
+                        collect(fut)
+                for fut in (pool.completed(list(pending)) if pending else ()):
                     collect(fut)
-            for fut in (pool.completed(list(pending)) if pending else ()):
-                collect(fut)
-        except BaseException:
+            except BaseException:
+                if pool is not None:
+                    pool.close(cancel=True)
+                raise
             if pool is not None:
-                pool.close(cancel=True)
-            raise
-        if pool is not None:
-            pool.close()
+                pool.close()
+
+    held: set[str] = set()      # the run locks this call holds (runs/<hash>.lock)
+
+    def claim(ids: list[int]) -> list[int]:
+        """Of ``ids``, those this process now computes; a run another process stored meanwhile is taken
+        from the store, and one whose lock another live process holds is left for later."""
+        mine = []
+        for i in ids:
+            key = plans[i].key
+            if _stored(store, plans[i]):   # the other process stored it: use its record
+                records[i] = {**store.get(key), "skipped": True, "waited": True, "tag": plans[i].spec.tag}
+                counts["done"] += 1
+                emit("skipped", plans[i].spec, records[i])
+            elif store.lock(key):
+                held.add(key)
+                mine.append(i)
+        return mine
+
+    if store is None:
+        compute(todo)
+    else:
+        try:
+            busy = todo
+            while busy:
+                mine = claim(busy)
+                busy = [i for i in busy if i not in records and i not in mine]
+                compute(mine)
+                if busy and not mine:
+                    time.sleep(LOCK_POLL)
+        finally:
+            for key in held:
+                store.unlock(key)
     for i, j in copies.items():
         records[i] = {**records[j], "tag": plans[i].spec.tag}
     return [records[i] for i in range(len(plans))]

@@ -12,6 +12,7 @@ import os
 import platform
 import time
 import traceback
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -197,8 +198,43 @@ def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, re
     -------
     dict
         ``{"status": "ok", ...figures}`` or ``{"status": "failed", "reason": ...}``, each with
-        ``config`` (hashed), ``hash``, ``spec`` and ``environment``.
+        ``config`` (hashed), ``hash``, ``spec`` and ``environment``; ``warnings`` (see
+        :func:`count_warnings`) where the run warned.
     """
+    with warnings.catch_warnings(record=True) as caught:   # counted into the record, printed once by the caller
+        warnings.filterwarnings("always", category=UserWarning)
+        warnings.filterwarnings("always", category=RuntimeWarning)
+        rec = _execute(spec, threads=threads, keep=keep, reference=reference, progress=progress)
+    if caught:
+        rec["warnings"] = count_warnings(caught)
+    return rec
+
+
+def count_warnings(caught: list) -> list[dict[str, Any]]:
+    """Warnings grouped by category and place (a warning of every step is one entry), with the first
+    message of each and how many times it came.
+
+    Parameters
+    ----------
+    caught : list of warnings.WarningMessage
+
+    Returns
+    -------
+    list of dict
+        ``{"category", "message", "count"}`` in order of first appearance.
+    """
+    out: dict[tuple, dict[str, Any]] = {}
+    for w in caught:
+        key = (w.category.__name__, w.filename, w.lineno)
+        if key in out:
+            out[key]["count"] += 1
+        else:
+            out[key] = {"category": w.category.__name__, "message": str(w.message).splitlines()[0] if str(w.message)
+                        else "", "count": 1}
+    return list(out.values())
+
+
+def _execute(spec: RunSpec, *, threads, keep, reference, progress) -> dict[str, Any]:
     from .._torch import set_threads
     from ..cycle import run
 

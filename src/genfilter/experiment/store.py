@@ -5,7 +5,8 @@ Records are written atomically (temporary file in the same folder, flushed, then
 interrupted sweep leaves only complete records, and a second invocation skips the runs already
 stored. A failed run is a record too (``"status": "failed"`` with its reason and traceback),
 never a hole; it is redone on the next invocation. A file that is not a readable record of ours
-(truncated, foreign) is reported by name and its run redone, never a traceback.
+(truncated, foreign) is reported by name and its run redone, never a traceback. While a run is
+computed, ``runs/<hash>.lock`` (pid and host) tells another process on the same store to wait for it.
 """
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ import contextlib
 import hashlib
 import json
 import os
+import socket
+import time
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
@@ -161,6 +164,46 @@ class ResultStore:
             raise
         return p
 
+    def lock(self, key: str) -> bool:
+        """Claim the run ``key`` for this process: ``runs/<key>.lock``, created exclusively, holds its pid
+        and host; a lock left by a dead process of this host is reclaimed.
+
+        Parameters
+        ----------
+        key : str
+
+        Returns
+        -------
+        bool
+            False where another live process holds the lock (it is computing that run).
+        """
+        path = self.runs / f"{key}.lock"
+        for _ in range(3):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if not _stale(path):
+                    return False
+                with contextlib.suppress(OSError):
+                    path.unlink()
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{os.getpid()} {socket.gethostname()}\n")
+            return True
+        return False
+
+    def unlock(self, key: str) -> None:
+        """Release the lock of run ``key`` if this process holds it.
+
+        Parameters
+        ----------
+        key : str
+        """
+        path = self.runs / f"{key}.lock"
+        if _lock_owner(path) == (os.getpid(), socket.gethostname()):
+            with contextlib.suppress(OSError):
+                path.unlink()
+
     def particles_path(self, key: str) -> Path:
         """The file of the stored ensembles of the run with hash ``key``.
 
@@ -240,6 +283,38 @@ class ResultStore:
             rec = self.read(p)
             if rec is not None and (status is None or rec.get("status") == status):
                 yield rec
+
+
+def _lock_owner(path: Path) -> tuple[int, str] | None:
+    """(pid, host) written in a lock file; None where it is absent or unreadable."""
+    try:
+        pid, host = path.read_text().split()
+        return int(pid), host
+    except (OSError, ValueError):
+        return None
+
+
+def _stale(path: Path, grace: float = 30.0) -> bool:
+    """Whether a lock's process is gone: a dead pid of this host, or an unreadable lock older than ``grace``
+    seconds (one being written is fresh). A lock of another host is never stale here."""
+    owner = _lock_owner(path)
+    if owner is None:
+        try:
+            return time.time() - path.stat().st_mtime > grace
+        except OSError:
+            return True
+    pid, host = owner
+    if host != socket.gethostname():
+        return False
+    if pid == os.getpid():
+        return True     # this process's own leftover (an interrupted earlier call)
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 def _jsonable(o: Any) -> Any:
