@@ -5,7 +5,7 @@ spaces; :mod:`.sizing` the size rule; :mod:`.standardize` the standardisation of
 :mod:`.committee` the ``members`` committee; :mod:`.spinup_cache` the reuse of trained spin-ups;
 :mod:`.projection` what the ensemble fixes outside the learned map.
 """
-from .base import LearnedFilter
+from .base import LINEAR_SHARE, LearnedFilter, linear_share
 from .committee import MEMBER_SEED_STRIDE
 from .params import (BUDGET_LEVELS, DECORRELATE, KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams,
                      NetParams, TimeParams, TrainingParams)
@@ -21,7 +21,7 @@ __all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "Holdou
            "Standardizer", "BUDGET_LEVELS", "MEMBER_SEED_STRIDE",
            "sized_settings", "pairs_per_input", "many_inputs", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",
-           "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE", "KERNELS", "level_rate",
+           "reuse_spinups", "ONLINE_SPACE", "TRAINING_SPACE", "KERNELS", "level_rate", "linear_share", "LINEAR_SHARE",
            # the constants the module had before the split (attributes still read by their old path)
            "DECORRELATE", "DETERMINED_RESIDUAL", "EXTRAPOLATION_WARN", "MAX_COMBINATION_DIM", "GROWTH_CAP", "PASS_EXPONENT",
            "REFERENCE_INPUTS", "REFERENCE_N", "REFERENCE_PAIRS_PER_INPUT", "WIDTH_CLIP", "WIDTH_EXPONENT"]

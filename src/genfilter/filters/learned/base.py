@@ -46,7 +46,25 @@ from .sizing import _call_size_rule, sized_settings
 from .spinup_cache import active_store, spinup_key
 from .standardize import Standardizer, _safe_std
 
-__all__ = ["LearnedFilter"]
+__all__ = ["LearnedFilter", "linear_share", "LINEAR_SHARE"]
+
+# Where the first pairs are not Gaussian, "auto" still decorrelates when the regression on y explains at
+# least this share of the forecast's variance (averaged over coordinates): Lorenz-63 all observed
+# (l63-sakov2012) 0.75–0.83 at its first analysis over 5 seeds, where decorrelated pairs halve FMF's
+# error; the problems where the regression folds the posterior instead, 0.32 (Lorenz-63, x_3 observed)
+# and 0.00–0.01 (quadratic). See the notes page on Gaussian posteriors.
+LINEAR_SHARE = 0.5
+
+
+def linear_share(x: np.ndarray, y: np.ndarray) -> float:
+    """The share of the forecast's variance that the linear regression of x on y explains, averaged over
+    the coordinates with spread: ``1 − mean(var(x − K y) / var(x))`` (1: the observations fix x linearly)."""
+    var = x.var(axis=0)
+    live = var > 0
+    if not live.any():
+        return 0.0
+    residual = (x - y @ ensemble_gain(x, y).T).var(axis=0)
+    return float(1.0 - np.mean(residual[live] / var[live]))
 
 
 class LearnedFilter(Filter):
@@ -119,6 +137,7 @@ class LearnedFilter(Filter):
         self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
         self.dims: tuple[int, int] | None = None
         self.decorrelated: bool | None = None   # decided at the first analysis (_decide_decorrelation)
+        self.linear_route = False   # decorrelated because the regression explains most of the variance
         self.gaussianity: GaussianityTest | None = None
         self.fixed_x: torch.Tensor | None = None   # this step's coordinates without spread (Standardizer)
         # this step's (gain, residual std) of the standardised pairs where kernel="regression" (smooth_pairs)
@@ -193,6 +212,8 @@ class LearnedFilter(Filter):
                           ExtrapolationWarning, stacklevel=3)
         if spinup and self.gaussianity is not None:
             self.info.update({f"gaussianity_{k}": v for k, v in self.gaussianity.as_dict().items()})
+        if spinup and self.linear_route:
+            self.info["linear_route"] = True
         if respun:
             self.info["respun"] = True
         xa = std.x_inverse(out)
@@ -207,11 +228,17 @@ class LearnedFilter(Filter):
         return xa
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
-        """``decorrelate`` as given, or for "auto" whether the first pairs look jointly Gaussian."""
-        self.gaussianity = None
+        """``decorrelate`` as given, or for "auto": whether the first pairs look jointly Gaussian, or
+        else whether the observations' linear regression explains most of the forecast's variance
+        (:func:`linear_share` ≥ ``LINEAR_SHARE``). Then the map starts where the EnKF ends and learns
+        only what the regression leaves; decided once, held for the run (``self.linear_route``)."""
+        self.gaussianity, self.linear_route = None, False
         if self.params.decorrelate != "auto":
             return bool(self.params.decorrelate)
-        return self._test_pairs(x, y).gaussian
+        if self._test_pairs(x, y).gaussian:
+            return True
+        self.linear_route = linear_share(x, y) >= LINEAR_SHARE
+        return self.linear_route
 
     def _left_gaussian(self, x: np.ndarray, y: np.ndarray) -> bool:
         """Under "auto", whether the pairs of a later step no longer look Gaussian while the filter
@@ -220,7 +247,7 @@ class LearnedFilter(Filter):
         posterior stop being so later (``lorenz63-euler``). One-way, since the warm-started network's
         input must keep its meaning, and at a level of 10⁻⁵ per step, so that a long Gaussian run
         rarely leaves by chance."""
-        if not (self.built and self.decorrelated and self.params.decorrelate == "auto"):
+        if not (self.built and self.decorrelated and self.params.decorrelate == "auto") or self.linear_route:
             return False
         return not self._test_pairs(x, y).gaussian
 
