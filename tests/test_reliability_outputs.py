@@ -312,3 +312,57 @@ def test_warnings_outside_the_driver_are_one_line_and_their_repeats_counted(regi
     assert len(lines) == 4, lines
     assert lines[0].startswith("genfilter: warning: ExtrapolationWarning: filter 'noisy', analysis step 1")
     assert "the ExtrapolationWarning above came 4 times" in lines[2] and "RuntimeWarning above came 4" in lines[3]
+
+
+# -- a run that has left the posterior is flagged below the divergence bound -----------------------------
+class _Away(gf.filters.Filter):
+    """Each analysis pushed two ensemble spreads up: below the divergence bound for 3 steps, yet its mean
+    leaves the posterior's range (seen: fmf with lr = 1, grad_clip = 0, constant schedule, warmup_frac = 0
+    on quadratic n = 2, N = 100: aa-SW2 4.7, 9.7, 13.9, 24x the floor, stored "ok" with no mark)."""
+
+    name = "away"
+    Params = gf.params.Params
+
+    def _analysis(self, x, y, y_obs, log_likelihood):
+        return x + 2.0 * x.std(0)
+
+
+def test_a_run_that_left_the_posterior_is_flagged_recorded_printed_and_marked(registered, tmp_path, capsys):
+    registered("away", _Away)
+    model = gf.models.make("quadratic", dim=2)
+    with pytest.warns(gf.errors.PosteriorWarning, match="outside the reference posterior's range"):
+        res = gf.run(model, gf.filters.make("away"), n_particles=100, n_steps=3, reference_size=2000)
+    assert res.flags and res.flags[0].startswith("outside: analysis step")
+    sound = gf.run(model, gf.filters.make("enkf"), n_particles=100, n_steps=3, reference_size=2000)
+    assert sound.flags == []
+    out = tmp_path / "o"
+    assert main(["compare", "--model", "quadratic", "--dim", "2", "--filters", "away,enkf", "-N", "100",
+                 "--steps", "3", "--reference-size", "2000", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "PosteriorWarning: filter 'away', analysis step" in cap.err and "away (off posterior)" in cap.out
+    recs = {r["filter"]: r for r in (json.loads(p.read_text()) for p in (out / "runs").glob("*.json"))}
+    assert recs["away"]["flags"] and "flags" not in recs["enkf"]
+    from genfilter.experiment.aggregate import aggregate, markdown_table
+
+    rows = aggregate(list(recs.values()), lambda r: 100, x_name="n_particles")
+    assert {r["filter"]: r["off_posterior"] for r in rows} == {"away": 1, "enkf": 0}
+    assert "(1 off posterior)" in markdown_table(rows, "n_particles").split("| away |")[1].splitlines()[0]
+
+
+def test_an_error_rising_several_fold_is_flagged():
+    """The second sign: aa-SW2 rising step after step to 2.5x where it began and 10x the floor (here
+    0.70, 0.73, 1.03, 1.86: 2.7-fold, 17x the floor at step 4)."""
+    import warnings
+
+    class _Creep(_Away):
+        name = "creep"
+
+        def _analysis(self, x, y, y_obs, log_likelihood):
+            return x + 0.3 * (self.step - 1) * x.std(0)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = gf.run(gf.models.make("quadratic", dim=2), _Creep(), n_particles=100, n_steps=4, reference_size=2000)
+    (grew,) = [f for f in res.flags if f.startswith("growing: ")]
+    assert "analysis step 4: aa-SW2 grew" in grew and "over steps 1-4" in grew, grew
+    assert sum(issubclass(w.category, gf.errors.PosteriorWarning) for w in caught) == len(res.flags) == 2

@@ -12,13 +12,14 @@ wrong user model fails with its function and step named instead of broadcasting 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
 from ._validate import check_array, check_int, first_partial_row
-from .errors import DivergenceError
+from .errors import DivergenceError, PosteriorWarning
 from .filters.base import Filter
 from .metrics import aa_sw2, analysis_crossings, mode_weight_error, spread, time_average
 from .models.base import (StateSpaceModel, checked_log_likelihood, checked_observe, checked_transition,
@@ -365,6 +366,8 @@ class RunResult:
     """(T,) :func:`~genfilter.metrics.analysis_crossings`, where the model names mode coordinates."""
     mode_weight_error: np.ndarray | None = None
     """(T,) :func:`~genfilter.metrics.mode_weight_error`, where the model has modes and a reference."""
+    flags: list = field(default_factory=list)
+    """Why the run looks to have left the posterior below the divergence bound (see :func:`run`)."""
 
     @property
     def spinup_seconds(self) -> float:
@@ -414,10 +417,14 @@ class RunResult:
             if v is not None:
                 rec[k] = np.asarray(v).tolist()
         rec["info"] = self.info
+        if self.flags:
+            rec["flags"] = list(self.flags)
         return rec
 
 
 PAPER_REFERENCE_DRAWS = 2000
+POSTERIOR_GROWTH = 2.5   # an error rising two steps or more in a row to this multiple of where it began,
+POSTERIOR_FLOORS = 10.0  # and to this multiple of the floor, has left the posterior (noise at small N does not)
 
 
 def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: int | None = None,
@@ -446,6 +453,10 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     Returns
     -------
     RunResult
+        ``flags`` (and a :class:`~genfilter.errors.PosteriorWarning`) where a scored run left the
+        posterior below the divergence bound: an analysis mean outside the reference's range, or an
+        error rising two steps or more in a row to ``POSTERIOR_GROWTH`` times where it began and
+        ``POSTERIOR_FLOORS`` times the floor.
 
     Raises
     ------
@@ -497,9 +508,36 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                     f"{flt.where()}, analysis step {t + 1}: aa-SW2 {err[t]:.4g} is {err[t] / scale:.3g}x the reference "
                     f"posterior's spread ({scale:.3g}): the filter diverged (bound: divergence = {bound:g})")
             flo[t] = aa_sw2(reference.draw(t, n_particles, rngs["floor"]), reference.quantiles[t])
+            off_posterior(t, xa, w)
             ref_draws = reference.draw(t, PAPER_REFERENCE_DRAWS, paper_rng)
             perr[t] = aa_sw2(xa, ref_draws, x_weights=w)
             pflo[t] = aa_sw2(reference.draw(t, n_particles, paper_rng), ref_draws)
+
+    flags: list[str] = []
+    rise = [0]     # the step where the current run of rising errors began
+
+    def flag(kind: str, message: str) -> None:
+        if not any(f.startswith(kind) for f in flags):
+            flags.append(f"{kind}: {message}")
+            warnings.warn(f"{flt.where()}, {message}", PosteriorWarning, stacklevel=2)
+
+    def off_posterior(t, xa, w):
+        q = reference.quantiles[t]
+        mean = np.average(xa, axis=0, weights=w)
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        out = np.flatnonzero((mean < lo) | (mean > hi))
+        if out.size:
+            j = int(out[0])
+            flag("outside", f"analysis step {t + 1}: the ensemble mean lies outside the reference posterior's "
+                            f"range in {out.size} coordinate(s) (x{j + 1}: {mean[j]:.3g}, range [{lo[j]:.3g}, "
+                            f"{hi[j]:.3g}]): the run has left the posterior")
+        if t == 0 or not err[t] > err[t - 1]:
+            rise[0] = t
+        elif t - rise[0] >= 2 and err[t] >= max(POSTERIOR_GROWTH * err[rise[0]], POSTERIOR_FLOORS * flo[t]):
+            s0 = rise[0]
+            flag("growing", f"analysis step {t + 1}: aa-SW2 grew {err[t] / err[s0]:.2g}-fold over steps "
+                            f"{s0 + 1}-{t + 1} ({err[s0]:.3g} to {err[t]:.3g}, {err[t] / flo[t]:.3g}x the floor): "
+                            "the run is leaving the posterior")
 
     def from_reference(t):
         return reference.joint_draw(t - 1, n_particles, rngs["spare"])
@@ -518,7 +556,7 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
                            "prior": prior, "steps": res.info,
                            "reference": None if not reference else
                            {"method": reference.method, "size": reference.size}},
-                     crossings=crossings, mode_weight_error=weights_err)
+                     crossings=crossings, mode_weight_error=weights_err, flags=flags)
 
 
 def available_memory() -> float:

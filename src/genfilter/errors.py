@@ -7,7 +7,7 @@ can catch a failed run without catching programming errors.
 from __future__ import annotations
 
 __all__ = ["GenfilterError", "NonFiniteError", "InversionError", "IntegrationError", "DivergenceError", "ModelOutputError",
-           "ExtrapolationWarning"]
+           "ExtrapolationWarning", "PosteriorWarning"]
 
 
 class GenfilterError(Exception):
@@ -40,3 +40,9 @@ class ExtrapolationWarning(UserWarning):
     """The realised observation lies outside the range of the simulated observations that a learned
     filter was trained on: its map is then an extrapolation, and some filters barely follow the
     observation there ([Numerics, devices and errors](../../guide/numerics.md#errors))."""
+
+
+class PosteriorWarning(UserWarning):
+    """A scored run has left the reference posterior below the divergence bound: its analysis mean lies
+    outside the reference's range, or its error grew several-fold over consecutive steps. The run is
+    stored with the message under ``flags``, and aggregate tables mark it."""

@@ -110,7 +110,7 @@ def table(rows: list[dict[str, Any]], title: str) -> None:
         mid = ((f"{r['paper_ratio']:.2f}",) if paper else ()) + (
             (f"{r['analysis_ratio']:.2f}" if "analysis_ratio" in r else "",) if extra else ()) + (
             (_fmt_finite(r.get("mode_weight_error"), ".3f"),) if modes else ())
-        t.add_row(r["filter"], f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
+        t.add_row(r["filter"] + (" (off posterior)" if r.get("flags") else ""), f"{r['error']:.4f}", f"{r['floor']:.4f}", f"{r['ratio']:.2f}", *mid,
                   f"{r['online_seconds']:.4f}", f"{r['spinup_seconds']:.3f}")
     Console(stderr=False, width=None if sys.stdout.isatty() else 160).print(t)   # a file or pipe gets every column
 

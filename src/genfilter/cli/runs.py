@@ -40,7 +40,8 @@ def _rows(records: list[dict]) -> list[dict]:
     rows = []
     for r in records:
         if r["status"] == "ok":
-            rows.append({"filter": r["filter"], "status": "ok", **r["summary"]})
+            rows.append({"filter": r["filter"], "status": "ok", **r["summary"],
+                         **({"flags": r["flags"]} if r.get("flags") else {})})
         else:
             rows.append({"filter": r["filter"], "status": "failed", "reason": r.get("reason", "")})
     return rows

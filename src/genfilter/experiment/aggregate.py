@@ -25,7 +25,8 @@ def mean_sem(values: Iterable[float]) -> tuple[float, float | None]:
 
 def aggregate(records: Sequence[dict], x_of: Callable[[dict], Any], *, x_name: str = "x") -> list[dict[str, Any]]:
     """One row per (filter, x): for each figure of :data:`FIGURES`, its mean over the successful runs
-    (seeds) and its standard error (``<figure>_sem``); ``seeds`` and ``failed`` count the runs.
+    (seeds) and its standard error (``<figure>_sem``); ``seeds`` and ``failed`` count the runs, and
+    ``off_posterior`` the successful ones flagged as having left the posterior (their ``flags``).
 
     Each distinct run (record ``hash``) counts once: a run listed twice (a spec named twice, or one
     record read back for two specs) is one seed, not two, so it cannot shrink the standard error."""
@@ -36,7 +37,8 @@ def aggregate(records: Sequence[dict], x_of: Callable[[dict], Any], *, x_name: s
     rows = []
     for (name, x), recs in groups.items():
         ok = [r for r in recs if r["status"] == "ok"]
-        row: dict[str, Any] = {"filter": name, x_name: x, "seeds": len(ok), "failed": len(recs) - len(ok)}
+        row: dict[str, Any] = {"filter": name, x_name: x, "seeds": len(ok), "failed": len(recs) - len(ok),
+                               "off_posterior": sum(bool(r.get("flags")) for r in ok)}
         for key in FIGURES:
             m, s = mean_sem(r["summary"].get(key) for r in ok)
             row[key], row[f"{key}_sem"] = m, s
@@ -65,7 +67,8 @@ def markdown_table(rows: Sequence[dict], x_name: str, *, columns: Sequence[str] 
                    "paper_ratio", "online_seconds", "mode_weight_error")) -> str:
     """A Markdown table: one row per filter, one column per x value, cells "aa-SW2 ± s.e." with the
     floor as the last row; below it, one small table per extra figure in ``columns`` (a figure no
-    row has, such as the mode-weight error of a model without modes, is left out)."""
+    row has, such as the mode-weight error of a model without modes, is left out). A cell with runs
+    that left the posterior says how many ("(1 off posterior)")."""
     xs = sorted({r[x_name] for r in rows}, key=_sortable)
     names = list(dict.fromkeys(r["filter"] for r in rows))
     cell = {(r["filter"], r[x_name]): r for r in rows}
@@ -85,7 +88,8 @@ def markdown_table(rows: Sequence[dict], x_name: str, *, columns: Sequence[str] 
                 elif not r["seeds"]:
                     vals.append(f"failed ({r['failed']})")
                 else:
-                    vals.append(_fmt(r[key], r.get(f"{key}_sem")) + (f" ({r['failed']} failed)" if r["failed"] else ""))
+                    vals.append(_fmt(r[key], r.get(f"{key}_sem")) + (f" ({r['failed']} failed)" if r["failed"] else "")
+                                + (f" ({r['off_posterior']} off posterior)" if r.get("off_posterior") else ""))
             out.append(f"| {n} | " + " | ".join(vals) + " |")
         if key == "error":
             floors = [np.nanmean([cell[(n, x)]["floor"] for n in names if (n, x) in cell]) for x in xs]
