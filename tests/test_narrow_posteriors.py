@@ -80,3 +80,14 @@ def test_auto_takes_the_linear_route_and_holds_it():
     assert flt.info["decorrelated"] and flt.info.get("linear_route") and not flt.info.get("gaussianity_gaussian")
     flt.assimilate(x, rng.standard_normal((N, 2)), y[0], loglik)   # y now unrelated to x
     assert flt.info["decorrelated"] and not flt.info.get("respun")
+
+
+def test_the_share_is_adjusted_for_the_fitted_slopes():
+    """With N ≤ m + 1 pairs the in-sample regression is exact for any law: no share (else the route
+    would collapse the ensemble onto K y_obs); with y unrelated to x the adjusted share is about 0, where
+    the raw one would be m / (N − 1)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((8, 3))
+    assert linear_share(x, rng.standard_normal((8, 10))) == 0.0
+    x = rng.standard_normal((400, 3))
+    assert abs(linear_share(x, rng.standard_normal((400, 40)))) < 0.05

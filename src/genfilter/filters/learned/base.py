@@ -50,7 +50,7 @@ __all__ = ["LearnedFilter", "linear_share", "LINEAR_SHARE"]
 
 # Where the first pairs are not Gaussian, "auto" still decorrelates when the regression on y explains at
 # least this share of the forecast's variance (averaged over coordinates): Lorenz-63 all observed
-# (l63-sakov2012) 0.75–0.83 at its first analysis over 5 seeds, where decorrelated pairs halve FMF's
+# (l63-sakov2012) about 0.75–0.83 at its first analysis over 5 seeds, where decorrelated pairs halve FMF's
 # error; the problems where the regression folds the posterior instead, 0.32 (Lorenz-63, x_3 observed)
 # and 0.00–0.01 (quadratic). See the notes page on Gaussian posteriors.
 LINEAR_SHARE = 0.5
@@ -58,13 +58,16 @@ LINEAR_SHARE = 0.5
 
 def linear_share(x: np.ndarray, y: np.ndarray) -> float:
     """The share of the forecast's variance that the linear regression of x on y explains, averaged over
-    the coordinates with spread: ``1 − mean(var(x − K y) / var(x))`` (1: the observations fix x linearly)."""
+    the coordinates with spread, adjusted for the m fitted slopes: ``1 − mean(var(x − K y) / var(x)) ·
+    (N − 1) / (N − 1 − m)`` (1: the observations fix x linearly; 0 where N ≤ m + 1, whose in-sample
+    regression is exact whatever the law, and below 0 where y says nothing)."""
+    N, m = y.shape
     var = x.var(axis=0)
     live = var > 0
-    if not live.any():
+    if not live.any() or N - 1 - m <= 0:
         return 0.0
     residual = (x - y @ ensemble_gain(x, y).T).var(axis=0)
-    return float(1.0 - np.mean(residual[live] / var[live]))
+    return float(1.0 - np.mean(residual[live] / var[live]) * (N - 1) / (N - 1 - m))
 
 
 class LearnedFilter(Filter):
