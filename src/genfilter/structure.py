@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Structure", "periodic_distance", "as_covariance"]
+__all__ = ["Structure", "periodic_distance", "signed_offset", "neighbourhood_table", "as_covariance"]
 
 
 def as_covariance(obs_std=None, obs_cov=None, dim_y: int | None = None, owner: str = "model") -> np.ndarray:
@@ -56,6 +56,32 @@ def periodic_distance(a: np.ndarray, b: np.ndarray, period: float | None) -> np.
     return d
 
 
+def signed_offset(centres: np.ndarray, positions: np.ndarray, period: float | None) -> np.ndarray:
+    """``positions_j - centres_i`` for every pair, (len(centres), len(positions)); on a circle of length
+    ``period`` the offset in [-period/2, period/2)."""
+    off = np.asarray(positions, dtype=np.float64)[None, :] - np.asarray(centres, dtype=np.float64)[:, None]
+    if period is not None:
+        off = np.mod(off + period / 2.0, period) - period / 2.0
+    return off
+
+
+def neighbourhood_table(centres: np.ndarray, positions: np.ndarray, radius: float,
+                        period: float | None) -> np.ndarray:
+    """For each centre, the indices of the positions within ``radius``, ordered by signed offset, as rows
+    of one (len(centres), k) table padded with -1 (k: the largest neighbourhood). On a regular ring every
+    row then lists its neighbours in the same relative order, so a network shared over the rows reads
+    each input column as the same relative place."""
+    off = signed_offset(centres, positions, period)
+    near = np.abs(off) <= radius
+    width = max(1, int(near.sum(axis=1).max()))
+    table = np.full((len(off), width), -1, dtype=np.int64)
+    for i, row in enumerate(off):
+        idx = np.flatnonzero(near[i])
+        idx = idx[np.argsort(row[idx], kind="stable")]
+        table[i, :len(idx)] = idx
+    return table
+
+
 @dataclass(frozen=True)
 class Structure:
     """A model's declarations. Every field may be None (not declared).
@@ -93,6 +119,16 @@ class Structure:
         if not self.located:
             raise ValueError("this model declares no state_positions and obs_positions: nothing to localise by")
         return periodic_distance(self.state_positions, self.obs_positions, self.period)
+
+    def neighbourhoods(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(x_table, y_table): for each state coordinate the state coordinates and the observations within
+        ``radius`` (:func:`neighbourhood_table`, padded with -1); the local learned fields read these."""
+        if not self.located:
+            raise ValueError("this model declares no state_positions and obs_positions: nothing to localise by")
+        if not radius >= 0:
+            raise ValueError(f"radius must be >= 0, got {radius!r}")
+        return (neighbourhood_table(self.state_positions, self.state_positions, radius, self.period),
+                neighbourhood_table(self.state_positions, self.obs_positions, radius, self.period))
 
     @classmethod
     def checked(cls, dim_x: int, dim_y: int, *, h=None, obs_cov=None, state_positions=None, obs_positions=None,

@@ -84,10 +84,15 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, Ke
     ema_decay: float = param(0.0, lo=0.0, hi=0.99999, doc="EMA of weights used for transport (0 = off)")
     smoothing: float = param(0.1, lo=0.0, hi=0.9, doc="kernel bandwidth h: training targets X become "
                              "√(1−h²)X + hξ (standardised units), smoothing the empirical posterior")
-    field: str = param("shared", choices=("shared", "per-coordinate"), keyless_default=True,
+    field: str = param("shared", choices=("shared", "per-coordinate", "local"), keyless_default=True,
                        doc="the fields' network: 'shared' gives all n coordinates one hidden layer; "
                            "'per-coordinate' evaluates one network per coordinate, told which by a one-hot "
-                           "(n× the arithmetic; the size rule picks it where pairs are few for many inputs)")
+                           "(n× the arithmetic; the size rule picks it where pairs are few for many inputs); "
+                           "'local' one network shared by the coordinates, each reading only the state and "
+                           "observations within `radius` (a model that declares positions; Lorenz-96)")
+    radius: float = param(3.0, lo=0.0, hi=1e9, keyless_default=True,
+                          doc="field='local': the distance, in the model's position units, within which a "
+                              "coordinate's field reads the state and the observations")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -139,10 +144,14 @@ class _Fields(nn.Module):
     :class:`~genfilter.nn.CoordinatewiseNet` whose rows give ``(b_k, η_k)`` of one coordinate each.
     """
 
-    def __init__(self, dim_x: int, dim_y: int, p: InterpolantParams, denoiser: bool) -> None:
+    def __init__(self, dim_x: int, dim_y: int, p: InterpolantParams, denoiser: bool, tables=None) -> None:
         super().__init__()
-        self.has_eta, self.per_coordinate = denoiser, p.field == "per-coordinate"
+        self.has_eta, self.per_coordinate = denoiser, p.field in ("per-coordinate", "local")
         time = dict(time_dim=p.time_dim, time_scale=p.time_scale, time_max_period=p.time_max_period)
+        if p.field == "local":
+            self.body = gnn.LocalNet(*tables, dim_y, 2 if denoiser else 1, width=p.width, depth=p.depth, act=p.act,
+                                     layernorm=p.layernorm, **time)
+            return
         if self.per_coordinate:
             self.body = gnn.CoordinatewiseNet(dim_x, dim_y, 2 if denoiser else 1, width=p.width, depth=p.depth,
                                               act=p.act, layernorm=p.layernorm, **time)
@@ -197,7 +206,9 @@ class InterpolantFilter(LearnedFilter):
         (:func:`per_coordinate_rule`). A ``field`` the user gave takes the width the rule gives that
         field, not the width of the field the rule would have chosen."""
         rule = super().size_rule(base, dim_x, dim_y, n_particles, given)
-        if "field" not in given:
+        if base.field == "local" and "field" in given:   # its inputs are local: the written width
+            rule.pop("width", None)
+        elif "field" not in given:
             rule.update(per_coordinate_rule(base, dim_x, dim_y, n_particles, rule["width"]))
         elif base.field == "per-coordinate":
             rule["width"] = input_width(base.width, dim_x, dim_y, rule["width"])
@@ -206,7 +217,14 @@ class InterpolantFilter(LearnedFilter):
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser()).to(self.device)
+        tables = None
+        if p.field == "local":
+            structure = getattr(self, "structure", None)
+            if structure is None or not structure.located:
+                raise ValueError(f"{self.name}: field='local' needs a model that declares state_positions and "
+                                 "obs_positions (see StateSpaceModel.structure); use field='shared' otherwise")
+            tables = structure.neighbourhoods(p.radius)
+        self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(), tables=tables).to(self.device)
         self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
 
     def _uses_denoiser(self) -> bool:

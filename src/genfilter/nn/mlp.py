@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 __all__ = ["ACTIVATIONS", "ResidualBlock", "ResMLP", "TimeEmbedding", "ConditionalNet", "CoordinatewiseNet",
-           "count_parameters"]
+           "LocalNet", "count_parameters"]
 
 ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "gelu": nn.GELU,
                "softplus": nn.Softplus}
@@ -247,6 +247,50 @@ class CoordinatewiseNet(nn.Module):
         z = conditional_inputs(x, y, tau, self.embed)
         rows = torch.cat([z[:, None, :].expand(B, n, z.shape[1]), self.onehot.expand(B, n, n)], dim=-1)
         return self.net(rows)
+
+
+class LocalNet(nn.Module):
+    """One ResMLP shared by every state coordinate, reading only its neighbourhood: row ``k`` is
+    ``(x[x_table[k]], y[y_table[k]], masks, emb(τ))`` and gives the ``per_coord`` outputs of coordinate k.
+
+    The local counterpart of :class:`CoordinatewiseNet` for models that declare positions: a coordinate's
+    field sees the state and the observations within a radius (the tables of
+    :meth:`genfilter.structure.Structure.neighbourhoods`, -1 where a row is shorter), so its inputs do
+    not grow with n, and every particle gives n training rows of one small function, which is what lets
+    N = 100 pairs fit a field in n = 40 dimensions. On a regular ring (Lorenz-96) the rows are alike and
+    the sharing is exact; elsewhere ``coordinate_input`` adds the one-hot of k. Returns (B, n, per_coord).
+    """
+
+    def __init__(self, x_table, y_table, dim_y: int, per_coord: int, *, width: int = 64, depth: int = 2, act: str = "silu",
+                 layernorm: bool = False, time_dim: int = 0, time_scale: float = 100.0, time_max_period: float = 50.0,
+                 coordinate_input: bool = False) -> None:
+        super().__init__()
+        xt, yt = torch.as_tensor(x_table, dtype=torch.long), torch.as_tensor(y_table, dtype=torch.long)
+        self.dim_x, self.width = xt.shape[0], width
+        # a pad index points at an appended zero column; the masks say which entries are real
+        self.register_buffer("x_index", torch.where(xt < 0, torch.full_like(xt, xt.shape[0]), xt))
+        self.register_buffer("y_index", torch.where(yt < 0, torch.full_like(yt, dim_y), yt))
+        masks = [m.float() for m in (xt >= 0, yt >= 0) if not bool(m.all())]
+        self.register_buffer("masks", torch.cat(masks, dim=1) if masks else torch.zeros(xt.shape[0], 0))
+        self.register_buffer("onehot", torch.eye(self.dim_x) if coordinate_input else torch.zeros(self.dim_x, 0))
+        self.embed = TimeEmbedding(time_dim, time_scale, time_max_period) if time_dim else None
+        inputs = xt.shape[1] + yt.shape[1] + self.masks.shape[1] + self.onehot.shape[1] + time_dim
+        self.net = ResMLP(inputs, per_coord, width=width, depth=depth, act=act, layernorm=layernorm, zero_out=True)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        B, n = x.shape
+        if y.shape[0] != B:
+            y = y.expand(B, -1)
+        parts = [torch.cat([x, x.new_zeros(B, 1)], dim=1)[:, self.x_index],
+                 torch.cat([y, y.new_zeros(B, 1)], dim=1)[:, self.y_index],
+                 self.masks.expand(B, n, -1), self.onehot.expand(B, n, -1)]
+        if self.embed is not None:
+            if tau is None:
+                raise ValueError("this network needs a time input tau")
+            tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
+            emb = self.embed(tau.expand(B) if tau.dim() == 0 else tau.reshape(-1))
+            parts.append(emb[:, None, :].expand(B, n, emb.shape[1]))
+        return self.net(torch.cat(parts, dim=-1))
 
 
 def count_parameters(module: nn.Module) -> int:

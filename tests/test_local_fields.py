@@ -1,0 +1,80 @@
+"""Local learned fields (``field="local"``): each coordinate's field reads only the state and the
+observations within ``radius`` of it, through neighbourhood tables built from the declared positions."""
+import numpy as np
+import pytest
+import torch
+
+import genfilter as gf
+from genfilter.nn import LocalNet
+from genfilter.structure import Structure, neighbourhood_table
+
+
+def test_neighbourhood_tables_wrap_around_the_ring_in_one_relative_order():
+    """On a ring of 8 every row lists its neighbours from the farthest left to the farthest right, so a
+    shared network reads column c as the same relative place everywhere (a table sorted by index would
+    put coordinate 7 first in row 0 but last in row 6, and break the sharing); rows shorter than the
+    widest are padded with -1."""
+    pos = np.arange(8.0)
+    table = neighbourhood_table(pos, pos, 2.0, period=8.0)
+    assert table.tolist()[0] == [6, 7, 0, 1, 2] and table.tolist()[7] == [5, 6, 7, 0, 1]
+    line = neighbourhood_table(pos, pos, 1.0, period=None)        # no wrap: the ends have one neighbour
+    assert line.tolist()[0] == [0, 1, -1] and line.tolist()[4] == [3, 4, 5]
+    st = Structure(state_positions=pos, obs_positions=np.array([0.0, 4.0]), period=8.0)
+    x_table, y_table = st.neighbourhoods(1.5)
+    assert y_table.tolist()[3] == [1] and y_table.tolist()[7] == [0] and y_table.tolist()[2] == [-1]   # none near 2
+    with pytest.raises(ValueError, match="positions"):
+        Structure().neighbourhoods(1.0)
+
+
+def test_a_local_field_row_depends_only_on_its_neighbourhood():
+    """Perturbing the state or an observation outside coordinate k's radius leaves row k unchanged and
+    changes the rows within it (a gather that read the wrong columns, or padding that pointed at a real
+    observation, would fail one of the two)."""
+    torch.manual_seed(0)
+    n = 12
+    st = gf.models.make("lorenz96", dim=n, observed=2).structure()     # observations at 0, 2, ..., 10
+    net = LocalNet(*st.neighbourhoods(2.0), 6, 1, width=16, time_dim=4)
+    for p in net.parameters():          # the output layer starts at zero: give it weights
+        torch.nn.init.normal_(p, std=0.3)
+    x, y = torch.randn(5, n), torch.randn(5, 6)
+    base = net(x, y, torch.full((5,), 0.3))[..., 0]
+    x2 = x.clone()
+    x2[:, 6] += 1.0
+    moved = (net(x2, y, torch.full((5,), 0.3))[..., 0] - base).abs().amax(0) > 0
+    assert moved.tolist() == [abs(((k - 6 + 6) % 12) - 6) <= 2 for k in range(n)]
+    y2 = y.clone()
+    y2[:, 0] += 1.0                     # the observation at position 0
+    moved = (net(x, y2, torch.full((5,), 0.3))[..., 0] - base).abs().amax(0) > 0
+    assert moved.tolist() == [min(k, n - k) <= 2 for k in range(n)]
+
+
+def test_one_observation_moves_only_the_coordinates_within_the_radius():
+    """FMF with a local field and one Euler step: two analyses of the same forecast at observations that
+    differ in one component differ only within the radius of that observation (the field of a farther
+    coordinate never sees it); with radius = n/2 every coordinate sees every observation."""
+    model = gf.models.make("lorenz96", dim=12, observed=3, obs_std=1.0)    # observations at 0, 3, 6, 9
+    rng = np.random.default_rng(0)
+    x = 2.0 + rng.standard_normal((60, 12))
+    y = model.observe(x, rng)
+    y_obs = y.mean(axis=0)
+    y_moved = y_obs.copy()
+    y_moved[2] += 2.0                                                     # the observation at 6
+    moved = {}
+    for radius in (2.0, 6.0):
+        out = []
+        for obs in (y_obs, y_moved):
+            flt = gf.filters.make("fmf", seed=0, field="local", radius=radius, steps=1, ode_solver="euler", ode_tol=0.0,
+                                  spinup_iters=30, decorrelate=False)
+            flt.declare(model.structure())
+            out.append(flt.assimilate(x, y, obs, model.log_likelihood))
+        moved[radius] = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+    assert moved[2.0].tolist() == [abs(k - 6) <= 2 for k in range(12)]
+    assert moved[6.0].all()
+
+
+def test_a_local_field_needs_declared_positions():
+    flt = gf.filters.make("fmf", field="local", spinup_iters=5)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((40, 2))
+    with pytest.raises(ValueError, match="declares state_positions"):
+        flt.assimilate(x, x + rng.standard_normal((40, 2)), np.zeros(2), lambda a, b: -np.sum((a - b) ** 2, 1))
