@@ -41,22 +41,14 @@ def cmd_reproduce(args) -> int:
     from .console import DriverProgress, progress_bar, warn
     from .._torch import set_threads
     from ..experiment.driver import prepare
-    from ..experiment.reproduce import calibration, estimate, plan, reproduce
+    from ..experiment.reproduce import plan, reproduce
 
     filters = _filters(args.filters) if args.filters else None
     seeds = _chosen_seeds(args, None)
+    if args.check and not args.dry_run:
+        raise UsageError("reproduce --check goes with --dry-run")
     if args.dry_run:
-        cal = calibration(args.calibrate) if args.calibrate else None
-        basis = (f"per-run costs calibrated on {cal['runs']} runs stored in {args.calibrate}" if cal
-                 else "per-run costs measured on this project's 2-core machine, calibrated on its quick profile")
-        for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
-            est = estimate(profile, workers=args.workers, seeds=seeds, filters=filters, calibrated=cal)
-            print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
-                  f"{est['hours_on_2_cores']:.1f} h on 2 cores, {est['core_hours'] / args.workers:.1f} h on "
-                  f"{args.workers} worker(s) (one thread each; {basis})")
-            for name, v in est["sweeps"].items():
-                print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
-        return 0
+        return _dry_run(args, seeds, filters)
     out = Path(args.out or f"results/reproduce-{args.profile}")
     if args.report_only and not any((out / "runs").glob("*.json")):
         raise UsageError(f"reproduce --report-only: no stored runs in {str(out / 'runs')!r} "
@@ -71,6 +63,48 @@ def cmd_reproduce(args) -> int:
                          scheduler=args.scheduler, seeds=seeds, filters=filters, device=args.device,
                          progress=DriverProgress(prog), report_only=args.report_only)
     warn(f"wrote {path} (figures in {out / 'figures'}, tables in {out / 'tables'})")
+    return 0
+
+
+def _dry_run(args, seeds, filters) -> int:
+    """``reproduce --dry-run``: run counts and core-hours from the fitted cost model; ``--check``: its
+    error on each stored store's total, each predicted by a fit that leaves that store out."""
+    from ..experiment import costs
+
+    if args.calibrate:
+        try:
+            pts = costs.points(args.calibrate)
+            model = costs.fit(pts)
+        except ValueError as exc:
+            raise UsageError(f"reproduce --calibrate: {exc}") from None
+        basis = f"per-run costs fitted on {model.runs} runs in {len(model.stores)} stores under {', '.join(args.calibrate)}"
+    else:
+        model = costs.default_model()
+        basis = (f"per-run costs fitted on {model.runs} stored runs ({len(model.stores)} stores, {model.made}); "
+                 "--calibrate DIR refits on yours")
+    for profile in ([args.profile] if args.profile_given else ["quick", "paper"]):
+        est = costs.estimate(profile, model, workers=args.workers, seeds=seeds, filters=filters)
+        print(f"profile {profile}: {est['runs']} runs, about {est['core_hours']:.1f} core-hours: "
+              f"{est['hours_on_2_cores']:.1f} h on 2 cores, {est['core_hours'] / args.workers:.1f} h on "
+              f"{args.workers} worker(s) (one thread each; {basis})")
+        for name, v in est["sweeps"].items():
+            print(f"  {name:<14} {v['runs']:>5} runs  {v['core_hours']:8.2f} core-hours")
+    if args.check:
+        dirs = args.calibrate or [d for d in model.stores if Path(d).is_dir()]
+        if not dirs:
+            raise UsageError("reproduce --check: none of the calibration's stores is here; give --calibrate DIR")
+        try:
+            rows = costs.check(costs.points(dirs))
+        except ValueError as exc:
+            raise UsageError(f"reproduce --check: {exc}") from None
+        print("held-out check: each store's runs predicted by a fit on the other stores (run seconds, no reference)")
+        print(f"  {'store':<48} {'runs':>5} {'measured h':>11} {'predicted h':>12} {'error':>7}")
+        for r in rows:
+            print(f"  {r['store']:<48} {r['runs']:>5} {r['measured_s'] / 3600:11.3f} {r['predicted_s'] / 3600:12.3f} "
+                  f"{100 * r['error']:+6.0f}%")
+        worst = max(rows, key=lambda r: abs(r["error"]))
+        inside = sum(abs(r["error"]) <= 0.3 for r in rows)
+        print(f"  {inside} of {len(rows)} stores within 30 %; worst {worst['store']} ({100 * worst['error']:+.0f}%)")
     return 0
 
 
@@ -119,8 +153,10 @@ def add_reproduce(sub) -> None:
     p = sub.add_parser("reproduce", help="every figure and table of the paper's §IV (resumable)")
     p.add_argument("--profile", default=None, help="quick (default; a 2-core laptop) or paper")
     p.add_argument("--dry-run", action="store_true", help="print run counts and cost estimates only")
-    p.add_argument("--calibrate", default=None, metavar="DIR",
-                   help="with --dry-run: correct the cost model with the run records stored in DIR")
+    p.add_argument("--calibrate", default=None, nargs="+", action="extend", metavar="DIR",
+                   help="with --dry-run: refit the cost model on the run records stored at or under DIR (several allowed)")
+    p.add_argument("--check", action="store_true",
+                   help="with --dry-run: the cost model's error on each stored store's total, that store left out of the fit")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
     _sweep_options(p, seeds="each sweep's count in the profile", filters="filters", workers=2,
                    out="results/reproduce-PROFILE")
