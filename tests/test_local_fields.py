@@ -78,3 +78,19 @@ def test_a_local_field_needs_declared_positions():
     x = rng.standard_normal((40, 2))
     with pytest.raises(ValueError, match="declares state_positions"):
         flt.assimilate(x, x + rng.standard_normal((40, 2)), np.zeros(2), lambda a, b: -np.sum((a - b) ** 2, 1))
+
+
+def test_a_local_field_decorrelates_with_a_gain_tapered_to_its_radius():
+    """u = x − K y of a coordinate holds only the observations its field reads: the gain is zero beyond
+    the radius and untouched at distance 0 (an untapered sampled gain injected far observations' noise
+    into every coordinate and diverged Lorenz-96 at N = 100 within 40 cycles)."""
+    model = gf.models.make("lorenz96", dim=12)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((50, 12))
+    y = model.observe(x, rng)
+    flt = gf.filters.make("fmf", field="local", radius=4.0)
+    flt.declare(model.structure())
+    gain = flt.decorrelation_gain(x, y)
+    full = gf.filters.make("fmf").decorrelation_gain(x, y)
+    d = model.structure().distances()
+    assert np.all(gain[d >= 4.0] == 0.0) and np.allclose(np.diag(gain), np.diag(full))

@@ -36,6 +36,7 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
+from .localization import gaspari_cohn
 from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, NetParams,
                       TimeParams, TrainingParams, few_pairs_for_many_inputs, input_width)
 
@@ -226,6 +227,14 @@ class InterpolantFilter(LearnedFilter):
             tables = structure.neighbourhoods(p.radius)
         self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(), tables=tables).to(self.device)
         self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
+
+    def decorrelation_gain(self, x, y):
+        """With ``field="local"``, the regression gain tapered by Gaspari-Cohn at half the radius (zero
+        beyond it), so that u = x − K y of a coordinate holds only the observations its field reads."""
+        gain = super().decorrelation_gain(x, y)
+        if self.params.field == "local":
+            gain = gain * gaspari_cohn(self.structure.distances(), self.params.radius / 2.0)
+        return gain
 
     def _uses_denoiser(self) -> bool:
         p = self.params

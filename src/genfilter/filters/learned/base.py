@@ -166,7 +166,7 @@ class LearnedFilter(Filter):
             self.configure(n, m, x.shape[0])
             self.decorrelated = False if respun else self._decide_decorrelation(x, y)
         p = self.params
-        gain = ensemble_gain(x, y) if self.decorrelated else None
+        gain = self.decorrelation_gain(x, y) if self.decorrelated else None
         x_forecast = x
         if gain is not None:
             x = x - y @ gain.T
@@ -229,6 +229,11 @@ class LearnedFilter(Filter):
         xa[:, fixed] = x_forecast[:, fixed]
         _keep_determined(xa, x_forecast, y, y_obs, gain)
         return xa
+
+    def decorrelation_gain(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The gain K of ``u = x − K y``: the ensemble's regression of x on y. A filter whose map is local
+        tapers it (the far entries of a sampled gain are noise that a local map cannot undo)."""
+        return ensemble_gain(x, y)
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
         """``decorrelate`` as given, or for "auto": whether the first pairs look jointly Gaussian, or
