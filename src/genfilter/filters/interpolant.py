@@ -218,22 +218,24 @@ class InterpolantFilter(LearnedFilter):
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        tables = None
-        if p.field == "local":
-            structure = getattr(self, "structure", None)
-            if structure is None or not structure.located:
-                raise ValueError(f"{self.name}: field='local' needs a model that declares state_positions and "
-                                 "obs_positions (see StateSpaceModel.structure); use field='shared' otherwise")
-            tables = structure.neighbourhoods(p.radius)
+        tables = self._located().neighbourhoods(p.radius) if p.field == "local" else None
         self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(), tables=tables).to(self.device)
         self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
+
+    def _located(self):
+        """The declared structure, which a local field needs positions in."""
+        structure = getattr(self, "structure", None)
+        if structure is None or not structure.located:
+            raise ValueError(f"{self.name}: field='local' needs a model that declares state_positions and "
+                             "obs_positions (see StateSpaceModel.structure); use field='shared' otherwise")
+        return structure
 
     def decorrelation_gain(self, x, y):
         """With ``field="local"``, the regression gain tapered by Gaspari-Cohn at half the radius (zero
         beyond it), so that u = x − K y of a coordinate holds only the observations its field reads."""
         gain = super().decorrelation_gain(x, y)
         if self.params.field == "local":
-            gain = gain * gaspari_cohn(self.structure.distances(), self.params.radius / 2.0)
+            gain = gain * gaspari_cohn(self._located().distances(), self.params.radius / 2.0)
         return gain
 
     def _uses_denoiser(self) -> bool:
