@@ -337,14 +337,14 @@ def test_krf_online_steps_make_the_written_passes_below_10_3_pairs():
 
 
 def test_committed_result_records_keep_the_keys_their_specs_have_today():
-    """Every run committed under ``experiments/results`` is found again by the command that made it: the
+    """Every run committed under ``benchmarks`` is found again by the command that made it: the
     key its stored spec hashes to today is its file name. Catches a default changed (or a setting added)
     without ``keyless_value``/``keyless_default``, which would silently orphan the stored runs and make
     the README's resume commands rerun them, and a default changed without rerunning the runs it affects."""
     import json
     from pathlib import Path
 
-    files = sorted((Path(__file__).parents[1] / "experiments" / "results").glob("*/runs/*.json"))
+    files = sorted((Path(__file__).parents[1] / "benchmarks").glob("**/runs/*.json"))
     assert len(files) > 100
     wrong = []
     for f in files:

@@ -13,7 +13,7 @@ over the defaults'. The reference's cost is not in the records and stays a writt
 
 The shipped calibration (``costs.json``) is remade from the committed stores by
 ``python -m genfilter.experiment.costs --out src/genfilter/experiment/costs.json
-experiments/results benchmarks/standard`` (any store folders will do).
+benchmarks/stores benchmarks/standard`` (any store folders will do).
 """
 from __future__ import annotations
 
