@@ -274,11 +274,9 @@ def assimilate(model: StateSpaceModel, flt: Filter, observations, n_particles: i
         ``x0`` an initial ensemble (N, n) instead of draws of the model's initial law.
     keep, forecasts : {"all", "moments", "last"}, bool
         Keep every ensemble, mean and std per step only, or the last; also keep the forecasts.
-    truth, reference, reference_size : optional
+    truth, reference, reference_size, progress : optional
         A truth (T+1, n) adds the RMSE per step; ``reference=True`` computes the reference posterior
-        (every row present, a likelihood) and adds aa-SW2.
-    progress : callable, optional
-        ``progress(step, n_steps)`` after each analysis.
+        (every row present, a likelihood) and adds aa-SW2; ``progress(step, n_steps)`` after each analysis.
 
     Returns
     -------
@@ -442,10 +440,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     reference, reference_size, cache : bool or Reference, int, bool
         True computes the reference (of ``reference_size``, None: the model's default; ``cache``: on
         disk); a precomputed one is used as is; False scores nothing (error and floor NaN).
-    keep_particles : bool
-        Keep every ensemble in ``particles``.
-    progress : callable, optional
-        ``progress(step, n_steps)`` after each analysis.
+    keep_particles, progress : bool, callable
+        Keep every ensemble in ``particles``; ``progress(step, n_steps)`` after each analysis.
     prior : {"filter", "reference"}
         ``"reference"`` draws each forecast from the reference's previous analysis: it scores the
         analysis map alone ([Other diagnostics](../../guide/metric.md#other-diagnostics)).
@@ -453,10 +449,8 @@ def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: i
     Returns
     -------
     RunResult
-        ``flags`` (and a :class:`~genfilter.errors.PosteriorWarning`) where a scored run left the
-        posterior below the divergence bound: an analysis mean outside the reference's range, or an
-        error rising two steps or more in a row to ``POSTERIOR_GROWTH`` times where it began and
-        ``POSTERIOR_FLOORS`` times the floor.
+        With ``flags`` (and a :class:`~genfilter.errors.PosteriorWarning`) where a scored run left the
+        posterior below the divergence bound (:data:`POSTERIOR_GROWTH`, :data:`POSTERIOR_FLOORS`).
 
     Raises
     ------

@@ -106,12 +106,11 @@ def run_specs(specs: Sequence[RunSpec], store: ResultStore | None = None, *, wor
         The runs; where records are read from and written to (None: nothing is stored).
     workers, threads : int
         Worker processes; PyTorch threads of an in-process run (each worker uses ``threads or 1``).
-    keep : bool
-        Add each new run's :class:`~genfilter.RunResult` under ``"result"`` (in memory, not stored).
+    keep, progress : bool, callable
+        Add each new run's :class:`~genfilter.RunResult` under ``"result"`` (in memory, not stored);
+        called with an :class:`Event` as runs start, step and finish.
     executor, scheduler : str
         ``"local"`` (this process or a pool) or ``"dask"`` (the cluster at ``scheduler``, or a new one).
-    progress : callable, optional
-        Called with an :class:`Event` as runs start, step and finish.
 
     Returns
     -------

@@ -18,8 +18,8 @@ is ``b − (λ²γ/2) η``; ``test_sde_transport_with_exact_fields_hits_posterio
 
 A perfectly fitted field reproduces the posterior of the *empirical* forecast mixture, so the defaults
 regularise: a small network, short spin-up and online refinement, kernel ``smoothing`` of the targets,
-step-size-controlled Heun for the ODE members (``ode_tol``) and, where the pairs are few for many inputs,
-per-coordinate fields (:func:`per_coordinate_rule`); the measurements are in ``docs/notes/code-notes.md``.
+step-size-controlled Heun (``ode_tol``), per-coordinate fields where the pairs are few for many inputs
+(:func:`per_coordinate_rule`), and on request local fields for located models (``field="local"``).
 
 Members: ``fmf`` (ε = 0, λ = 0: linear interpolant, no denoiser head), ``sif-ode`` (ε > 0, λ = 0: the
 denoiser is an auxiliary target for the shared trunk), ``sif-sde`` (ε > 0, λ ≥ 0, default 1).
