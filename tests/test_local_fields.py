@@ -94,3 +94,38 @@ def test_a_local_field_decorrelates_with_a_gain_tapered_to_its_radius():
     full = gf.filters.make("fmf").decorrelation_gain(x, y)
     d = model.structure().distances()
     assert np.all(gain[d >= 4.0] == 0.0) and np.allclose(np.diag(gain), np.diag(full))
+
+
+def test_ot_coupling_pairs_each_target_with_its_nearest_source_never_its_own_particle():
+    """Sources that are a shuffled copy of the targets shifted slightly are put back in order (a wrong
+    assignment would leave a large total cost), and a source drawn from the target's own particle is
+    never chosen even where it is nearest (it would carry that particle's observation)."""
+    from genfilter.nn import ot_assignment
+
+    torch.manual_seed(0)
+    targets = torch.randn(30, 3)
+    perm = torch.randperm(30)
+    sources = targets[perm] + 0.01
+    order = ot_assignment(targets, sources, torch.arange(30), torch.arange(30) + 100)
+    assert torch.equal(perm[order], torch.arange(30))
+    own = ot_assignment(targets, targets.clone(), torch.arange(30), torch.arange(30))
+    assert not torch.any(own == torch.arange(30))
+
+
+def test_the_declared_gain_of_a_learned_filter_is_the_enkfs():
+    """``gain="declared"`` decorrelates with C_xh (C_hh + R)^-1, the EnKF's default gain; a model that
+    declares nothing is refused in one line."""
+    from genfilter.filters.enkf import declared_gain
+
+    model = gf.models.make("lorenz96", dim=8)
+    rng = np.random.default_rng(0)
+    x = 2.0 + rng.standard_normal((30, 8))
+    y = model.observe(x, rng)
+    flt = gf.filters.make("fmf", gain="declared")
+    flt.declare(model.structure())
+    st = model.structure()
+    assert np.allclose(flt.decorrelation_gain(x, y), declared_gain(x, st.h(x), st.obs_cov))
+    bare = gf.filters.make("fmf", gain="declared")
+    bare.declare(None)
+    with pytest.raises(ValueError, match="declares y = h"):
+        bare.decorrelation_gain(x, y)

@@ -91,9 +91,16 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, Ke
                            "(n× the arithmetic; the size rule picks it where pairs are few for many inputs); "
                            "'local' one network shared by the coordinates, each reading only the state and "
                            "observations within `radius` (a model that declares positions; Lorenz-96)")
+    coupling: str = param("independent", choices=("independent", "ot"), keyless_default=True,
+                          doc="how a mini-batch pairs sources with targets: 'independent' draws, or 'ot', the "
+                              "assignment of least squared distance (straighter paths; where the pairs are "
+                              "decorrelated, a field near zero, so the map stays near the EnKF's update)")
     radius: float = param(3.0, lo=0.0, hi=1e9, keyless_default=True,
                           doc="field='local': the distance, in the model's position units, within which a "
                               "coordinate's field reads the state and the observations")
+    gain_radius: float = param(0.0, lo=0.0, hi=1e9, keyless_default=True,
+                               doc="field='local': the Gaspari-Cohn half-width of the decorrelation gain's taper "
+                                   "(0: radius / 2, so that the gain holds only the observations the field reads)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -235,7 +242,8 @@ class InterpolantFilter(LearnedFilter):
         beyond it), so that u = x − K y of a coordinate holds only the observations its field reads."""
         gain = super().decorrelation_gain(x, y)
         if self.params.field == "local":
-            gain = gain * gaspari_cohn(self._located().distances(), self.params.radius / 2.0)
+            half = self.params.gain_radius or self.params.radius / 2.0
+            gain = gain * gaspari_cohn(self._located().distances(), half)
         return gain
 
     def _uses_denoiser(self) -> bool:
@@ -288,7 +296,10 @@ class InterpolantFilter(LearnedFilter):
         size = min(p.batch(spinup), x.shape[0])
 
         def loss_fn(_k: int) -> torch.Tensor:
-            x1, yb, x0 = self.independent_pairs(x, y, size)
+            i, j = gnn.independent_pairs(x.shape[0], size, self.gen)
+            x1, yb, x0 = x[i], y[i], x[j]
+            if p.coupling == "ot":
+                x0 = x0[gnn.ot_assignment(x1, x0, i, j)]
             return self._loss(self.net, yb, *self._draws(x1, x0, yb))
 
         losses = gnn.fit(self.net, loss_fn, iters, p.optim(spinup), where=self.where(), step=self.step,

@@ -6,9 +6,9 @@ paper writes maps as ``T(y, x)``; the code keeps ``(x, y)`` throughout.) Filters
 through their methods (``features``/``head``, ``value_and_divergence``), never their layers.
 """
 from .mlp import ConditionalNet, CoordinatewiseNet, LocalNet, ResidualBlock, ResMLP, TimeEmbedding, count_parameters
-from .pairs import derangement, independent_pairs
+from .pairs import derangement, independent_pairs, ot_assignment
 from .train import EMA, EarlyStopping, OptimConfig, check_finite, fit, make_optimizer, make_schedule
 
 __all__ = ["ConditionalNet", "CoordinatewiseNet", "LocalNet", "ResidualBlock", "ResMLP", "TimeEmbedding", "count_parameters", "EMA",
            "EarlyStopping", "OptimConfig", "check_finite", "fit", "make_optimizer", "make_schedule", "independent_pairs",
-           "derangement"]
+           "derangement", "ot_assignment"]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["independent_pairs", "derangement"]
+__all__ = ["ot_assignment", "independent_pairs", "derangement"]
 
 
 def independent_pairs(n: int, size: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -30,3 +30,17 @@ def derangement(n: int, gen: torch.Generator) -> torch.Tensor:
     sigma = torch.empty_like(order)
     sigma[order] = order.roll(-1)
     return sigma
+
+
+def ot_assignment(targets: torch.Tensor, sources: torch.Tensor, target_index: torch.Tensor,
+                  source_index: torch.Tensor) -> torch.Tensor:
+    """The order of ``sources`` that pairs them with ``targets`` at the least total squared distance
+    (an exact assignment, scipy's ``linear_sum_assignment``), never pairing a target with a source drawn
+    from its own particle (that pair would carry the target's own observation)."""
+    from scipy.optimize import linear_sum_assignment
+
+    cost = torch.cdist(targets.double(), sources.double()).pow(2)
+    own = target_index[:, None] == source_index[None, :]
+    cost = torch.where(own, torch.full_like(cost, float(cost.max()) * 10.0 + 1.0), cost)
+    _, cols = linear_sum_assignment(cost.cpu().numpy())
+    return torch.as_tensor(cols, device=sources.device)

@@ -38,7 +38,7 @@ from ...nn.pairs import independent_pairs
 from ...nn.train import EarlyStopping
 from ...params import Dim, Params
 from ..base import Filter
-from ..enkf import ensemble_gain
+from ..enkf import declared_gain, ensemble_gain
 from .committee import committee_analysis
 from .params import BUDGET_LEVELS, ONLINE_SPACE
 from .projection import EXTRAPOLATION_WARN, _beyond_range, _keep_determined, _pair_regression
@@ -233,6 +233,11 @@ class LearnedFilter(Filter):
     def decorrelation_gain(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The gain K of ``u = x − K y``: the ensemble's regression of x on y. A filter whose map is local
         tapers it (the far entries of a sampled gain are noise that a local map cannot undo)."""
+        if self.params.gain == "declared":
+            structure = getattr(self, "structure", None)
+            if structure is None or not structure.gaussian:
+                raise ValueError(f"{self.name}: gain='declared' needs a model that declares y = h(x) + N(0, R)")
+            return declared_gain(x, np.asarray(structure.h(x), dtype=np.float64), structure.obs_cov)
         return ensemble_gain(x, y)
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:

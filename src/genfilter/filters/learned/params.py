@@ -63,6 +63,10 @@ class TrainingParams(FilterParams):
                                     "the map learns only what a linear update misses (on a Gaussian problem, "
                                     "nothing); auto: where the first pairs look jointly Gaussian "
                                     "(genfilter.gaussianity), held for the run")
+    gain: str = param("simulated", choices=("simulated", "declared"), keyless_default=True,
+                      doc="the decorrelation's K: 'simulated', the regression C_xy C_yy^-1 on the simulated "
+                          "observations; 'declared', C_xh (C_hh + R)^-1 from the h and R a model declares (less "
+                          "noisy; the EnKF's default gain)")
     sizing: str = param("auto", choices=("auto", "fixed"),
                         doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
                             "filter's size_rule; fixed: the defaults as written, at every size")
