@@ -94,6 +94,9 @@ def test_a_local_field_decorrelates_with_a_gain_tapered_to_its_radius():
     full = gf.filters.make("fmf").decorrelation_gain(x, y)
     d = model.structure().distances()
     assert np.all(gain[d >= 4.0] == 0.0) and np.allclose(np.diag(gain), np.diag(full))
+    wide = gf.filters.make("fmf", field="local", radius=4.0, gain_radius=1e9)   # an unbounded taper
+    wide.declare(model.structure())
+    assert np.allclose(wide.decorrelation_gain(x, y), full)                   # is the global gain
 
 
 def test_ot_coupling_pairs_each_target_with_its_nearest_source_never_its_own_particle():
