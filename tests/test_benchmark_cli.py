@@ -35,8 +35,8 @@ def test_shipped_configurations_hold_the_published_set_ups():
 
 
 def test_the_nonlinear_observation_configuration_runs_its_configured_filters_at_n100():
-    """``l96-abs`` has no published scores: with no filters named, its configured baselines run at
-    N = 100 (an empty spec list, or the published sizes of another configuration, would fail)."""
+    """``l96-abs`` has no published scores: with no filters named, its baselines run at N = 100 (an empty
+    spec list, the learned filters it also configures, or another configuration's sizes would fail)."""
     cfg = load_config("l96-abs")
     assert not cfg.published
     model = gf.models.make(cfg.model, **cfg.model_params)
@@ -81,6 +81,8 @@ def test_a_setting_off_the_published_one_has_no_published_score_beside_it():
     ('name = "x"\nmodel = { name = "lorenz63" }\ncycles = 10\ninterval = 0.1\n', ["missing key 'burn_in'"]),
     ('name = "x"\nmodel = { name = "lorenz63" }\ncycles = 10\ninterval = 0.1\nburn_in = 5.0\n', ["burn-in"]),
     ('name = "x"\nmodel = { name = "lorenz63" }\ncycles = 10.5\ninterval = 0.1\nburn_in = 0.1\n', ["cycles"]),
+    ('name = "x"\nmodel = { name = "lorenz63" }\ncycles = 10\ninterval = 0.1\nburn_in = 0.1\nbaselines = "enkf"\n',
+     ["baselines"]),
 ])
 def test_bad_configuration_files_are_one_line_naming_what_is_wrong(tmp_path, capsys, text, words):
     path = tmp_path / "cfg.toml"

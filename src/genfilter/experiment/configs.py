@@ -26,7 +26,7 @@ __all__ = ["BenchmarkConfig", "Published", "load_config", "available_configs", "
 
 CONFIG_DIR = Path(__file__).resolve().parent / "benchmarks"
 _TOP_KEYS = {"name", "title", "source", "cycles", "interval", "burn_in", "climatology", "model", "filters",
-             "published"}
+             "published", "baselines"}
 _PUBLISHED_KEYS = {"filter", "N", "settings", "rmse_a", "method"}
 
 
@@ -56,6 +56,7 @@ class BenchmarkConfig:
     climatology: float | None
     filter_settings: dict[str, dict] = field(default_factory=dict)
     published: list[Published] = field(default_factory=list)
+    baselines: tuple[str, ...] = ()     # run where no filter is named and no score is published
 
     @property
     def burn_in_cycles(self) -> int:
@@ -146,11 +147,17 @@ def load_config(name_or_path: str) -> BenchmarkConfig:
                           interval=float(data["interval"]), burn_in=float(data["burn_in"]),
                           climatology=data.get("climatology"),
                           filter_settings={k: dict(v) for k, v in data.get("filters", {}).items()},
-                          published=published)
+                          published=published, baselines=_names(path, data.get("baselines", [])))
     if cfg.burn_in_cycles >= cycles - 1:
         _fail(path, f"the burn-in of {cfg.burn_in} time units ({cfg.burn_in_cycles} cycles) leaves fewer than "
                     f"two of the {cycles} cycles to average")
     return cfg
+
+
+def _names(path, value) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+        _fail(path, f"baselines must be a list of filter names, got {value!r}")
+    return tuple(value)
 
 
 def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
@@ -158,8 +165,8 @@ def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
                     cycles: int | None = None, overrides: dict[str, dict] | None = None,
                     device: str = "cpu") -> list[RunSpec]:
     """Long-run specs of ``cfg``: every (filter, N, seed). With neither ``filters`` nor
-    ``n_particles``: every published entry at its own N (where none is published, the filters the
-    configuration sets, at N = 100). With ``filters`` alone: each at the sizes
+    ``n_particles``: every published entry at its own N (where none is published, the configuration's
+    ``baselines``, else every filter it sets, at N = 100). With ``filters`` alone: each at the sizes
     its published entries name (N = 100 where none does). With ``n_particles`` alone: the published
     filters at those sizes.
 
@@ -175,7 +182,7 @@ def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
     if n_particles is not None and not n_particles:
         raise ValueError("n_particles: give at least one ensemble size")
     if filters is None and n_particles is None and not cfg.published:
-        pairs = [(f, 100) for f in cfg.filter_settings]      # nothing published: the configured filters
+        pairs = [(f, 100) for f in (cfg.baselines or cfg.filter_settings)]   # nothing published
     elif filters is None and n_particles is None:
         pairs = [(p.filter, p.N) for p in cfg.published]
     elif n_particles is None:
