@@ -47,15 +47,16 @@ def test_the_nonlinear_observation_configuration_runs_its_configured_filters_at_
 
 
 def test_benchmark_command_writes_the_table_beside_the_published_score_and_resumes(tmp_path, capsys):
-    """A short etkf run: records with the time averages, a table naming the published value only
-    where the settings are the published ones, a figure; a rerun computes nothing."""
+    """A short etkf run at the published settings: records with the time averages, a table with no
+    published value beside it (a 40-cycle average is not the published 1000-cycle one), a figure; a rerun
+    computes nothing."""
     out = tmp_path / "b"
     argv = ["benchmark", "l96-sakov2008", "--filters", "etkf", "-N", "24", "--cycles", "40", "--seed", "0",
             "--out", str(out)]
     assert main(argv) == 0
     md = (out / "table.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| etkf | 24"))
-    assert "0.18" in row and "rotation=True" in row            # the published settings, so its score beside
+    assert "rotation=True" in row and row.rstrip().endswith("| – | – |")   # published settings, shorter run
     (rec,) = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
     assert rec["status"] == "ok" and rec["burn_in"] == 16 and len(rec["rmse"]) == 40
     assert rec["summary"]["rmse_a"] == pytest.approx(np.mean(rec["rmse"][16:]), rel=1e-9)
@@ -73,6 +74,12 @@ def test_a_setting_off_the_published_one_has_no_published_score_beside_it():
            "summary": {"rmse_a": 0.3, "rmse_a_ci": 0.01, "spread_a": 0.3, "rmse_f": 0.3, "online_seconds": 0.01}}
     (row,) = benchmark_table(cfg, [rec])
     assert row["published"] is None and row["rmse_a"] == 0.3 and row["diverged"] == 0
+    published = {**rec, "spec": {"filter_params": {"inflation": 1.013, "rotation": True}, "n_steps": 1000}}
+    (row,) = benchmark_table(cfg, [published])
+    assert row["published"] == 0.18 and row["vs_published"] == pytest.approx(0.3 / 0.18)
+    short = {**published, "spec": {**published["spec"], "n_steps": 300}}
+    (row,) = benchmark_table(cfg, [short])
+    assert row["published"] is None            # the published score is a 1000-cycle average
 
 
 @pytest.mark.parametrize("text, words", [

@@ -210,8 +210,8 @@ def benchmark_specs(cfg: BenchmarkConfig, filters: Sequence[str] | None = None,
 
 def benchmark_table(cfg: BenchmarkConfig, records: Sequence[dict]) -> list[dict[str, Any]]:
     """One row per (filter, N, settings): rmse.a over seeds with a 95 % interval, spread.a, rmse.f,
-    online seconds per cycle, the published score where one names these settings, failures and
-    divergences (a time average above the climatological RMSE)."""
+    online seconds per cycle, the published score where one names these settings (and the runs have
+    the configuration's length), failures and divergences (a time average above the climatological RMSE)."""
     import numpy as np
 
     groups: dict[tuple, list[dict]] = {}
@@ -236,7 +236,9 @@ def benchmark_table(cfg: BenchmarkConfig, records: Sequence[dict]) -> list[dict[
                        rmse_f=float(np.mean([x["rmse_f"] for x in s])),
                        online_seconds=float(np.mean([x["online_seconds"] for x in s])),
                        diverged=int(np.sum(a > cfg.climatology)) if cfg.climatology else 0)
-        pub = cfg.published_score(name, n, dict(settings))
+        # a published score is for the configuration's own length: a shorter run is not beside it
+        full = all(int(r.get("spec", {}).get("n_steps") or cfg.cycles) == cfg.cycles for r in recs)
+        pub = cfg.published_score(name, n, dict(settings)) if full else None
         row["published"] = pub.rmse_a if pub else None
         if pub and ok:
             row["vs_published"] = row["rmse_a"] / pub.rmse_a
