@@ -129,5 +129,6 @@ nav:
       - Gaussian posteriors: notes/gaussian.md
       - Static problems: notes/static-problems.md
       - Budget levels: notes/budget.md
+      - Learned filters on the standard configurations: notes/standard-configurations.md
       - Tuning results: notes/tuning-results.md
   - Changelog: changelog.md
