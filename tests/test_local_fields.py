@@ -132,3 +132,18 @@ def test_the_declared_gain_of_a_learned_filter_is_the_enkfs():
     bare.declare(None)
     with pytest.raises(ValueError, match="declares y = h"):
         bare.decorrelation_gain(x, y)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_local_field_with_ot_coupling_runs_on_cuda():
+    """The neighbourhood tables are buffers and the assignment returns to the device: a local FMF with
+    the OT coupling and the declared gain runs on CUDA (a table or index left on the CPU would raise)."""
+    model = gf.models.make("lorenz96", dim=12)
+    rng = np.random.default_rng(0)
+    x = 2.0 + rng.standard_normal((64, 12))
+    y = model.observe(x, rng)
+    flt = gf.filters.make("fmf", device="cuda", field="local", coupling="ot", gain="declared",
+                          decorrelate=True, spinup_iters=20)
+    flt.declare(model.structure())
+    xa = flt.assimilate(x, y, y[0], model.log_likelihood)
+    assert xa.shape == x.shape and np.all(np.isfinite(xa))
