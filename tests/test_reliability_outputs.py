@@ -350,15 +350,16 @@ def test_a_run_that_left_the_posterior_is_flagged_recorded_printed_and_marked(re
 
 
 def test_an_error_rising_several_fold_is_flagged():
-    """The second sign: aa-SW2 rising step after step to 2.5x where it began and 10x the floor (here
-    0.70, 0.73, 1.03, 1.86: 2.7-fold, 17x the floor at step 4)."""
+    """The second sign: aa-SW2 rising step after step to 2.5x where it began and 30x the floor (here
+    0.70, 1.05, 2.39, 4.63: 6.6-fold, 44x the floor at step 4; sound filters' committed runs reach 10-27x
+    in rising stretches, which must not be flagged)."""
     import warnings
 
     class _Creep(_Away):
         name = "creep"
 
         def _analysis(self, x, y, y_obs, log_likelihood):
-            return x + 0.3 * (self.step - 1) * x.std(0)
+            return x + 0.8 * (self.step - 1) * x.std(0)
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

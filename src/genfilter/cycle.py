@@ -422,7 +422,8 @@ class RunResult:
 
 PAPER_REFERENCE_DRAWS = 2000
 POSTERIOR_GROWTH = 2.5   # an error rising two steps or more in a row to this multiple of where it began,
-POSTERIOR_FLOORS = 10.0  # and to this multiple of the floor, has left the posterior (noise at small N does not)
+POSTERIOR_FLOORS = 30.0  # and to this multiple of the floor, has left the posterior (sound filters' committed runs
+#                          reach 10-27x in rising stretches: Lorenz-63 at N = 100, the quadratic model at N = 10^4)
 
 
 def run(model: StateSpaceModel, flt: Filter, n_particles: int = 1000, n_steps: int | None = None,
