@@ -4,6 +4,8 @@ import sys
 import pytest
 import torch
 
+import genfilter as gf
+
 sys.path.insert(0, os.path.dirname(__file__))  # for `import helpers`
 
 # one thread: the test networks are small, and two threads on a busy 2-core machine oversubscribe
@@ -22,3 +24,17 @@ def _one_torch_thread():
 def rng():
     import numpy as np
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def registered():
+    """Register test filters for the duration of one test only."""
+    added = []
+
+    def add(name, cls):
+        gf.filters.register(name, cls)
+        added.append(name)
+
+    yield add
+    for name in added:
+        gf.filters._REGISTRY.pop(name, None)

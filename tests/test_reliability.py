@@ -28,20 +28,6 @@ def _cache(tmp_path, monkeypatch):
     monkeypatch.setenv("GENFILTER_CACHE", str(tmp_path / "cache"))
 
 
-@pytest.fixture
-def registered():
-    """Register test filters for the duration of one test only."""
-    added = []
-
-    def add(name, cls):
-        gf.filters.register(name, cls)
-        added.append(name)
-
-    yield add
-    for name in added:
-        gf.filters._REGISTRY.pop(name, None)
-
-
 def _user_model(transition=None, observe=None, loglik=True, noise=0.1):
     def trans(x, rng):
         return 0.9 * x + noise * rng.standard_normal(x.shape)

@@ -248,17 +248,6 @@ def test_a_lock_left_by_a_dead_process_is_reclaimed(tmp_path):
 
 
 # -- warnings on the command line: one line each, repeats counted ---------------------------------------
-@pytest.fixture
-def registered():
-    added = []
-
-    def add(name, cls):
-        gf.filters.register(name, cls)
-        added.append(name)
-
-    yield add
-    for name in added:
-        gf.filters._REGISTRY.pop(name, None)
 
 
 class _Noisy(gf.filters.Filter):
