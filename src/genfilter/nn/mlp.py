@@ -157,6 +157,14 @@ class TimeEmbedding(nn.Module):
         return torch.cat([torch.cos(arg), torch.sin(arg)], dim=-1)
 
 
+def time_features(tau, embed: "TimeEmbedding", x: torch.Tensor) -> torch.Tensor:
+    """``embed(tau)`` for each of x's B rows, (B, time_dim): ``tau`` a scalar or (B,), required."""
+    if tau is None:
+        raise ValueError("this network needs a time input tau")
+    tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
+    return embed(tau.expand(x.shape[0]) if tau.dim() == 0 else tau)
+
+
 def conditional_inputs(x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None,
                        embed: "TimeEmbedding | None") -> torch.Tensor:
     """``concat(x, y[, embed(tau)])``, one row per particle: a single row of ``y`` is broadcast, and
@@ -165,10 +173,7 @@ def conditional_inputs(x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | Non
         y = y.expand(x.shape[0], -1)
     parts = [x, y]
     if embed is not None:
-        if tau is None:
-            raise ValueError("this network needs a time input tau")
-        tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
-        parts.append(embed(tau.expand(x.shape[0]) if tau.dim() == 0 else tau))
+        parts.append(time_features(tau, embed, x))
     return torch.cat(parts, dim=-1)
 
 
@@ -285,10 +290,7 @@ class LocalNet(nn.Module):
                  torch.cat([y, y.new_zeros(B, 1)], dim=1)[:, self.y_index],
                  self.masks.expand(B, n, -1), self.onehot.expand(B, n, -1)]
         if self.embed is not None:
-            if tau is None:
-                raise ValueError("this network needs a time input tau")
-            tau = torch.as_tensor(tau, dtype=x.dtype, device=x.device)
-            emb = self.embed(tau.expand(B) if tau.dim() == 0 else tau.reshape(-1))
+            emb = time_features(tau, self.embed, x)
             parts.append(emb[:, None, :].expand(B, n, emb.shape[1]))
         return self.net(torch.cat(parts, dim=-1))
 
