@@ -36,9 +36,8 @@ from .. import nn as gnn
 from ..errors import IntegrationError
 from ..integrate import odeint, odeint_adaptive, sdeint
 from ..params import int_range, like, linear_range, log_range, param
-from .localization import gaspari_cohn
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, NetParams,
-                      TimeParams, TrainingParams, few_pairs_for_many_inputs, input_width)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams, LearnedFilter, LocalParams,
+                      NetParams, TimeParams, TrainingParams, few_pairs_for_many_inputs, input_width)
 
 __all__ = [
     "FMF",
@@ -67,7 +66,7 @@ def gamma_dot(tau: torch.Tensor, eps: float) -> torch.Tensor:
 
 
 @dataclass(frozen=True, kw_only=True)
-class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, KernelParams):
+class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, KernelParams, LocalParams):
     """Hyper-parameters of the interpolant family (the defaults of each member are below)."""
 
     owner = "interpolant"
@@ -95,13 +94,6 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, Ke
                           doc="how a mini-batch pairs sources with targets: 'independent' draws, or 'ot', the "
                               "assignment of least squared distance (straighter paths; where the pairs are "
                               "decorrelated, a field near zero, so the map stays near the EnKF's update)")
-    radius: float = param(3.0, lo=0.0, hi=1e9, keyless_default=True,
-                          doc="field='local': the distance, in the model's position units, within which a "
-                              "coordinate's field reads the state and the observations")
-    gain_radius: float = param(0.0, lo=0.0, hi=1e9, keyless_default=True,
-                               doc="field='local': the Gaspari-Cohn half-width of the decorrelation gain's taper "
-                                   "(0: radius / 2, so that the gain holds only the observations the field reads)")
-
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.lam > 0 and not (self.eps > 0 and self.denoiser_weight > 0):
@@ -225,26 +217,15 @@ class InterpolantFilter(LearnedFilter):
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        tables = self._located().neighbourhoods(p.radius) if p.field == "local" else None
+        tables = self.located().neighbourhoods(p.radius) if p.field == "local" else None
         self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(), tables=tables).to(self.device)
         self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
 
-    def _located(self):
-        """The declared structure, which a local field needs positions in."""
-        structure = getattr(self, "structure", None)
-        if structure is None or not structure.located:
-            raise ValueError(f"{self.name}: field='local' needs a model that declares state_positions and "
-                             "obs_positions (see StateSpaceModel.structure); use field='shared' otherwise")
-        return structure
-
-    def decorrelation_gain(self, x, y):
-        """With ``field="local"``, the regression gain tapered by Gaspari-Cohn at half the radius (zero
-        beyond it), so that u = x − K y of a coordinate holds only the observations its field reads."""
-        gain = super().decorrelation_gain(x, y)
-        if self.params.field == "local":
-            half = self.params.gain_radius or self.params.radius / 2.0
-            gain = gain * gaspari_cohn(self._located().distances(), half)
-        return gain
+    def local_taper(self) -> float | None:
+        """With ``field="local"``, the decorrelation gain's taper half-width (``gain_radius``, or half the
+        radius): u = x − K y of a coordinate then holds only the observations its field reads."""
+        p = self.params
+        return (p.gain_radius or p.radius / 2.0) if p.field == "local" else None
 
     def _uses_denoiser(self) -> bool:
         p = self.params

@@ -23,6 +23,11 @@ Measurements for both: ``docs/notes/code-notes.md`` (*KRF*).
 ``affine=True`` first whitens ``x`` given ``y`` with the ensemble's affine KR map ``w = L^{-1}(x - K y)``
 (exact for Gaussians) and learns the network on ``w``: better on linear-Gaussian models, worse on the
 bimodal quadratic benchmark, so off by default.
+
+``local=True`` makes the map sparse (:class:`~genfilter.nn.monotone.LocalMonotoneMap`): component ``k``
+conditions only on the observations and the earlier coordinates within ``radius`` of the declared
+positions, one shared trunk for all components; with ``decorrelate=True`` the gain is tapered to the
+neighbourhood.
 """
 from __future__ import annotations
 
@@ -32,10 +37,10 @@ import torch
 
 from ..errors import InversionError, NonFiniteError
 from ..nn import fit as nn_fit
-from ..nn.monotone import MonotoneTriangularMap
+from ..nn.monotone import LocalMonotoneMap, MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import (KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, NetParams,
+from .learned import (KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, LocalParams, NetParams,
                       TrainingParams, level_rate, online_passes, pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
@@ -44,7 +49,7 @@ __all__ = ["KRF", "KRFParams", "InversionError", "MonotoneTriangularMap"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class KRFParams(TrainingParams, NetParams, HoldoutParams):
+class KRFParams(TrainingParams, NetParams, HoldoutParams, LocalParams):
     """Hyper-parameters of KRF: the trunk's architecture (``width``, ``depth``, ``act``,
     ``layernorm`` of :class:`NetParams`), the head and quadrature, the inversion, training."""
 
@@ -76,6 +81,15 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams):
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
                                        "lost on linear-Gaussian posteriors with it; its own linear part is ``affine``")
+    local: bool = param(False, keyless_default=True,
+                        doc="a sparse triangular map: component k reads only the observations and the earlier "
+                            "coordinates within `radius` (a model that declares positions; Lorenz-96)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.local and self.affine:
+            raise ValueError(f"{self._owner()}: local=True cannot take affine=True (a dense Cholesky factor); "
+                             "use decorrelate=True, whose gain a local map tapers")
 
 
 # Pairs per input (the size rule's r) up to which KRF's y-smoothing keeps its written bandwidth.
@@ -121,6 +135,9 @@ class KRF(LearnedFilter):
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base),
                 "online_iters": online_passes(base, n_particles),
                 "y_smoothing": faded_bandwidth(base.y_smoothing, dim_x, dim_y, n_particles)}
+        if base.local:   # a local map's inputs do not grow with n: the written width, no pair jitter
+            rule.pop("width", None)
+            return rule
         # No held-out early stopping at any size: with few pairs the held-out NLL is ruled by the pairs
         # the conditioners extrapolate to, and it stopped the spin-up far too early (code-notes: KRF).
         if pairs_per_input(dim_x, dim_y, n_particles) < FEW_PAIRS_SMOOTHING_BELOW:
@@ -129,9 +146,17 @@ class KRF(LearnedFilter):
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        self.net = MonotoneTriangularMap(dim_x, dim_y, width=p.width, depth=p.depth, head_width=p.head_width,
-                                         quad_nodes=p.quad_nodes, slope_floor=p.slope_floor, act=p.act,
-                                         layernorm=p.layernorm).to(self.device)
+        shape = dict(width=p.width, depth=p.depth, head_width=p.head_width, quad_nodes=p.quad_nodes,
+                     slope_floor=p.slope_floor, act=p.act, layernorm=p.layernorm)
+        if p.local:
+            self.net = LocalMonotoneMap(*self.located().neighbourhoods(p.radius), dim_y, **shape).to(self.device)
+        else:
+            self.net = MonotoneTriangularMap(dim_x, dim_y, **shape).to(self.device)
+
+    def local_taper(self) -> float | None:
+        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
+        p = self.params
+        return (p.gain_radius or p.radius / 2.0) if p.local else None
 
     def _affine(self, x: torch.Tensor, y: torch.Tensor) -> None:
         """The ensemble's affine KR map ``w = L^{-1}(x - K y)`` (lower-triangular in x).

@@ -22,6 +22,12 @@ filter is a committee: K independently initialised pairs of networks train on th
 every particle is carried by one of them, a fresh random 1/K of the ensemble each. How a single map splits
 the particles between a posterior's modes varies with its initialisation and mini-batches, independently
 across members, so the mixture's weights err less; it costs K times the training.
+
+``local=True`` localises both networks on a model that declares positions: coordinate k's displacement
+reads only the state and the observations within ``radius`` (:class:`~genfilter.nn.LocalNet`), and the critic
+is a sum of local terms ``f_k(x_N(k), y_N(k))``. The semi-dual over that smaller class of critics is
+maximised by a map that matches each neighbourhood's joint law rather than the whole one: the localisation
+of an ensemble filter, stated as a restriction of the dual.
 """
 from __future__ import annotations
 
@@ -33,8 +39,8 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TrainingParams,
-                      few_pairs_for_many_inputs, input_width, level_rate, many_inputs)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalParams, NetParams,
+                      TrainingParams, few_pairs_for_many_inputs, input_width, level_rate, many_inputs)
 
 __all__ = ["OTF", "OTFParams"]
 
@@ -42,7 +48,7 @@ RULE_MEMBERS = 2            # the committee where the size rule sets one (OTF.si
 
 
 @dataclass(frozen=True, kw_only=True)
-class OTFParams(NetParams, TrainingParams, KernelParams):
+class OTFParams(NetParams, TrainingParams, KernelParams, LocalParams):
     """Hyper-parameters of OTF. ``spinup_iters``/``online_iters`` count outer iterations, each made of
     ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates.
     :class:`NetParams` sizes the map T (its ``act`` and ``layernorm`` apply to both networks)."""
@@ -71,6 +77,16 @@ class OTFParams(NetParams, TrainingParams, KernelParams):
                              "(without it the online steps collapsed Lorenz-63 ensembles)")
     affine: bool = param(False, doc="an affine path in T and a quadratic form in f (zero at start): the "
                                     "Gaussian case's exact map and critic, so the networks learn only the rest")
+    local: bool = param(False, keyless_default=True,
+                        doc="local networks (a model that declares positions; Lorenz-96): coordinate k's "
+                            "displacement reads the state and observations within `radius`, and the critic is "
+                            "a sum of such local terms, so the max-min matches each neighbourhood's joint law")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.local and (self.gradient_map or self.affine):
+            raise ValueError(f"{self._owner()}: local=True cannot take gradient_map or affine (dense maps); "
+                             "use decorrelate=True, whose gain a local map tapers")
 
 
 class OTF(LearnedFilter):
@@ -105,6 +121,10 @@ class OTF(LearnedFilter):
         Measurements: ``docs/notes/code-notes.md`` (*OTF*).
         """
         rule = {**super().size_rule(base, dim_x, dim_y, n_particles, given), **level_rate(cls, base)}
+        if base.local:   # local inputs do not grow with n: the written widths and form
+            for key in cls.sized_widths:
+                rule.pop(key, None)
+            return rule
         act = base.act if "act" in given else "tanh"
         few = few_pairs_for_many_inputs(dim_x, dim_y, n_particles)
         if act == "tanh" and few:
@@ -118,18 +138,36 @@ class OTF(LearnedFilter):
 
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        if p.gradient_map:
+        if p.local:
+            self._build_local(dim_y)
+        elif p.gradient_map:
             self.map = GradientMap(gnn.ConditionalNet(dim_x, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
                                                       layernorm=p.layernorm, zero_out=True),
                                    QuadraticForm(dim_x, dim_y) if p.affine else None).to(self.device)
         else:
             self.map = gnn.ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
                                           layernorm=p.layernorm, zero_out=True, linear=p.affine).to(self.device)
-        self.critic = gnn.ConditionalNet(dim_x, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
-                                         act=p.act, layernorm=p.layernorm or p.critic_layernorm, zero_out=True,
-                                         linear=p.affine).to(self.device)
+        if not p.local:
+            self.critic = gnn.ConditionalNet(dim_x, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
+                                             act=p.act, layernorm=p.layernorm or p.critic_layernorm, zero_out=True,
+                                             linear=p.affine).to(self.device)
         self.quadratic = QuadraticForm(dim_x, dim_y).to(self.device) if p.affine else None
         self.map_ema = gnn.EMA(self.map, p.ema_decay, warmup=True) if p.ema_decay > 0 else None
+
+    def _build_local(self, dim_y: int) -> None:
+        """A displacement whose coordinate k reads its neighbourhood, and a critic that sums local terms."""
+        p = self.params
+        tables = self.located().neighbourhoods(p.radius)
+        self.map = LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
+                                           layernorm=p.layernorm)).to(self.device)
+        self.critic = LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
+                                              act=p.act, layernorm=p.layernorm or p.critic_layernorm),
+                                 summed=True).to(self.device)
+
+    def local_taper(self) -> float | None:
+        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
+        p = self.params
+        return (p.gain_radius or p.radius / 2.0) if p.local else None
 
     def apply_map(self, x: torch.Tensor, y: torch.Tensor, *, averaged: bool = False) -> torch.Tensor:
         """``T(x, y) = x + net(x, y)`` (standardised units); ``averaged``: the EMA weights, if kept."""
@@ -199,6 +237,20 @@ class OTF(LearnedFilter):
 
     def transport(self, x, y, y_obs):
         return self.apply_map(x, y_obs, averaged=True)
+
+
+class LocalField(nn.Module):
+    """A :class:`~genfilter.nn.LocalNet` with one output per coordinate as a map's displacement (B, n),
+    or, ``summed``, as a critic ``f(x, y) = sum_k f_k(x_N(k), y_N(k))`` (B, 1). A critic of this form sees
+    only the neighbourhoods' joint laws, which is what a local map can match with few pairs."""
+
+    def __init__(self, net: "gnn.LocalNet", summed: bool = False) -> None:
+        super().__init__()
+        self.net, self.summed = net, summed
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        out = self.net(x, y)[..., 0]
+        return out.sum(-1, keepdim=True) if self.summed else out
 
 
 class QuadraticForm(nn.Module):

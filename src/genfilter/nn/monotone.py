@@ -36,7 +36,7 @@ from ..errors import InversionError
 from ..roots import solve_increasing
 from .mlp import ResMLP
 
-__all__ = ["MonotoneTriangularMap"]
+__all__ = ["MonotoneTriangularMap", "LocalMonotoneMap"]
 
 
 class MonotoneTriangularMap(nn.Module):
@@ -48,10 +48,11 @@ class MonotoneTriangularMap(nn.Module):
 
     def __init__(self, dim_x: int, dim_y: int, *, width: int = 64, depth: int = 2, head_width: int = 32,
                  quad_nodes: int = 8, slope_floor: float = 1e-2, act: str = "silu",
-                 layernorm: bool = False) -> None:
+                 layernorm: bool = False, trunk_inputs: int | None = None) -> None:
         super().__init__()
         self.n, self.m, self.h, self.eps = dim_x, dim_y, head_width, float(slope_floor)
-        self.trunk = ResMLP(dim_y + 2 * dim_x, 1 + 2 * head_width, width=width, depth=depth, act=act,
+        inputs = dim_y + 2 * dim_x if trunk_inputs is None else trunk_inputs
+        self.trunk = ResMLP(inputs, 1 + 2 * head_width, width=width, depth=depth, act=act,
                             layernorm=layernorm, zero_out=True)
         # shared t-slopes of the head, spread so the tanh units cover standardised t in [-4, 4]
         self.v = nn.Parameter(torch.linspace(-2.0, 2.0, head_width) + 0.1 * torch.randn(head_width))
@@ -247,3 +248,43 @@ class MonotoneTriangularMap(nn.Module):
             raise InversionError(f"{what}: residual {resid:.3g} >= {tol:g} after {it1}+{it2} "
                                  f"Newton/bisection iterations (standardised units)")
         return xi, ((it1, it2), (w1, w2), resid)
+
+
+class LocalMonotoneMap(MonotoneTriangularMap):
+    """A sparse triangular map: component ``k`` conditions only on the observations and on the earlier
+    coordinates ``x_j`` (``j < k``) within a radius (Spantini, Baptista & Marzouk 2022, sec. 6).
+
+    ``x_table``/``y_table`` are the neighbourhood tables of
+    :meth:`genfilter.structure.Structure.neighbourhoods` ((n, kx) and (n, ky), padded with -1). Row
+    ``k`` of the shared trunk reads ``(y[y_table[k]], x[x_table[k]] * lower[k], lower[k], y mask)``,
+    where ``lower[k, j]`` marks the neighbours that come before ``k``, so its inputs do not grow with n
+    and every particle gives n rows of one small function. The head, the likelihood and the inversion
+    are the dense map's; with neighbourhoods that hold every coordinate it is the dense map's
+    conditioning with other inputs' order.
+    """
+
+    def __init__(self, x_table, y_table, dim_y: int, **kwargs) -> None:
+        xt, yt = torch.as_tensor(x_table, dtype=torch.long), torch.as_tensor(y_table, dtype=torch.long)
+        n = xt.shape[0]
+        y_pad = not bool((yt >= 0).all())
+        super().__init__(n, dim_y, trunk_inputs=2 * xt.shape[1] + yt.shape[1] * (2 if y_pad else 1), **kwargs)
+        self.register_buffer("x_index", torch.where(xt < 0, torch.full_like(xt, n), xt))
+        self.register_buffer("y_index", torch.where(yt < 0, torch.full_like(yt, dim_y), yt))
+        self.register_buffer("lower", ((xt >= 0) & (xt < torch.arange(n)[:, None])).float())
+        self.register_buffer("y_mask", (yt >= 0).float() if y_pad else torch.zeros(n, 0))
+
+    def context(self, x: torch.Tensor, y: torch.Tensor, k: int | None = None):
+        B = x.shape[0]
+        wdt = self.trunk.inp.weight.dtype
+        x, y = x.to(wdt), y.to(wdt)
+        if y.shape[0] != B:
+            y = y.expand(B, -1)
+        xp, yp = torch.cat([x, x.new_zeros(B, 1)], dim=1), torch.cat([y, y.new_zeros(B, 1)], dim=1)
+        if k is None:
+            inp = torch.cat([yp[:, self.y_index], xp[:, self.x_index] * self.lower,
+                             self.lower.expand(B, -1, -1), self.y_mask.expand(B, -1, -1)], dim=-1)
+        else:
+            inp = torch.cat([yp[:, self.y_index[k]], xp[:, self.x_index[k]] * self.lower[k],
+                             self.lower[k].expand(B, -1), self.y_mask[k].expand(B, -1)], dim=-1)
+        out = self.trunk(inp)
+        return out[..., 0], out[..., 1:1 + self.h], out[..., 1 + self.h:]

@@ -37,8 +37,10 @@ from ...gaussianity import GaussianityTest, gaussianity
 from ...nn.pairs import independent_pairs
 from ...nn.train import EarlyStopping
 from ...params import Dim, Params
+from ...structure import Structure
 from ..base import Filter
 from ..enkf import declared_gain, ensemble_gain
+from ..localization import gaspari_cohn
 from .committee import committee_analysis
 from .params import BUDGET_LEVELS, ONLINE_SPACE
 from .projection import EXTRAPOLATION_WARN, _beyond_range, _keep_determined, _pair_regression
@@ -231,14 +233,32 @@ class LearnedFilter(Filter):
         return xa
 
     def decorrelation_gain(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The gain K of ``u = x − K y``: the ensemble's regression of x on y. A filter whose map is local
-        tapers it (the far entries of a sampled gain are noise that a local map cannot undo)."""
+        """The gain K of ``u = x − K y``: the ensemble's regression of x on y (or the declared one). A filter
+        whose map is local tapers it by Gaspari–Cohn at :meth:`local_taper` (the far entries of a sampled
+        gain are noise that a local map cannot undo)."""
         if self.params.gain == "declared":
             structure = getattr(self, "structure", None)
             if structure is None or not structure.gaussian:
                 raise ValueError(f"{self.name}: gain='declared' needs a model that declares y = h(x) + N(0, R)")
-            return declared_gain(x, np.asarray(structure.h(x), dtype=np.float64), structure.obs_cov)
-        return ensemble_gain(x, y)
+            gain = declared_gain(x, np.asarray(structure.h(x), dtype=np.float64), structure.obs_cov)
+        else:
+            gain = ensemble_gain(x, y)
+        half = self.local_taper()
+        if half is not None:
+            gain = gain * gaspari_cohn(self.located().distances(), half)
+        return gain
+
+    def local_taper(self) -> float | None:
+        """The half-width of the decorrelation gain's taper where the map is local, else None (global)."""
+        return None
+
+    def located(self) -> Structure:
+        """The declared structure, which a local map needs positions in."""
+        structure = getattr(self, "structure", None)
+        if structure is None or not structure.located:
+            raise ValueError(f"{self.name}: a local map needs a model that declares state_positions and "
+                             "obs_positions (see StateSpaceModel.structure)")
+        return structure
 
     def _decide_decorrelation(self, x: np.ndarray, y: np.ndarray) -> bool:
         """``decorrelate`` as given, or for "auto": whether the first pairs look jointly Gaussian, or

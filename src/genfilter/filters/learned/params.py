@@ -105,6 +105,19 @@ KERNELS = ("isotropic", "regression")
 
 
 @dataclass(frozen=True, kw_only=True)
+class LocalParams(Params):
+    """The neighbourhood of a local map (a model that declares positions: Lorenz-96): the interpolants'
+    ``field="local"``, KRF's and OTF's ``local=True``."""
+
+    radius: float = param(3.0, lo=0.0, hi=1e9, keyless_default=True,
+                          doc="a local map: the distance, in the model's position units, within which a "
+                              "coordinate's map reads the state and the observations")
+    gain_radius: float = param(0.0, lo=0.0, hi=1e9, keyless_default=True,
+                               doc="a local map: the Gaspari-Cohn half-width of the decorrelation gain's taper "
+                                   "(0: radius / 2, so that the gain holds only the observations the map reads)")
+
+
+@dataclass(frozen=True, kw_only=True)
 class KernelParams(Params):
     """The shape of the kernel smoothing of the training pairs (:meth:`LearnedFilter.smooth_pairs`), for the
     filters that smooth the pairs' x (OTF, SBF, FMF, SIF; KRF smooths y alone)."""
