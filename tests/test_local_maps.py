@@ -83,13 +83,14 @@ def test_one_observation_moves_local_otf_only_within_the_radius():
     assert moved[6.0].all()
 
 
-@pytest.mark.parametrize("name", ["krf", "otf"])
+@pytest.mark.parametrize("name", ["krf", "otf", "sbf"])
 def test_a_local_map_meets_a_narrow_gaussian_posterior_at_n100(name):
     """Eight independent coordinates on a ring, each observed with noise 0.1 (posterior std a tenth of the
     prior's), N = 100, the declared gain tapered to the neighbourhood: every analysis mean within 0.6
     posterior std of Kalman's and every std within [0.5, 1.6]x. Measured on four draws: KRF 0.25-0.53 and
     0.57-1.26x, OTF 0.22-0.43 and 0.81-1.15x (the EnKF 0.18-0.21 and 0.87-1.17x: the local maps add their
-    fit's noise). Without the affine start KRF misses the mean by 0.72-1.50 and OTF's stds are 1.9-2.7x."""
+    fit's noise; SBF, at a short spin-up to keep the test quick, 0.17-0.23 and 0.81-1.11x). Without the affine
+    start KRF misses the mean by 0.72-1.50, OTF's stds are 1.9-2.7x and SBF's 1.6-3.8x."""
     n, noise, N = 8, 0.1, 100
     rng = np.random.default_rng(4)
     x = rng.standard_normal((N, n))
@@ -100,7 +101,8 @@ def test_a_local_map_meets_a_narrow_gaussian_posterior_at_n100(name):
     pos = np.arange(n, dtype=float)
     structure = Structure(h=lambda a: a, obs_cov=noise ** 2 * np.eye(n), state_positions=pos, obs_positions=pos,
                           period=float(n))
-    flt = gf.filters.make(name, seed=0, local=True, radius=2.0, decorrelate=True, gain="declared")
+    quick = {"spinup_iters": 60, "spinup_stages": 2, "steps": 10} if name == "sbf" else {}
+    flt = gf.filters.make(name, seed=0, local=True, radius=2.0, decorrelate=True, gain="declared", **quick)
     flt.declare(structure)
     xa = flt.assimilate(x, y, y_obs, lambda a, b: -0.5 * np.sum((b - a) ** 2, axis=1) / noise ** 2)
     assert np.max(np.abs(xa.mean(axis=0) - mean)) < 0.6 * std, (xa.mean(axis=0), mean)
@@ -108,7 +110,7 @@ def test_a_local_map_meets_a_narrow_gaussian_posterior_at_n100(name):
     assert np.all((ratio > 0.5) & (ratio < 1.6)), ratio
 
 
-@pytest.mark.parametrize("name, bad", [("krf", {"affine": True}), ("otf", {"gradient_map": True})])
+@pytest.mark.parametrize("name, bad", [("krf", {"affine": True}), ("otf", {"gradient_map": True}), ("sbf", {"affine": True})])
 def test_a_local_map_refuses_the_dense_options_and_needs_positions(name, bad):
     with pytest.raises(ValueError, match="local=True cannot take"):
         gf.filters.make(name, local=True, **bad)
@@ -117,3 +119,40 @@ def test_a_local_map_refuses_the_dense_options_and_needs_positions(name, bad):
     x = rng.standard_normal((40, 2))
     with pytest.raises(ValueError, match="declares state_positions"):
         flt.assimilate(x, x + rng.standard_normal((40, 2)), np.zeros(2), lambda a, b: -np.sum((a - b) ** 2, 1))
+
+
+def test_a_local_fields_divergence_is_the_trace_of_its_jacobian():
+    """SBF's local drifts need ∇·f exactly: one tangent at each row's own column must give the trace of the
+    full (n x n) Jacobian (a tangent at the wrong column, e.g. the row's first neighbour, would not)."""
+    from genfilter.nn import LocalField, LocalNet
+
+    torch.manual_seed(1)
+    n = 10
+    field = LocalField(LocalNet(*_ring_model(n, 2).structure().neighbourhoods(2.0), 5, 1, width=12, time_dim=4)).double()
+    for p in field.parameters():
+        torch.nn.init.normal_(p, std=0.3)
+    x, y = torch.randn(3, n, dtype=torch.float64), torch.randn(3, 5, dtype=torch.float64)
+    value, div = field.value_and_divergence(x, y, torch.tensor(0.4))
+    assert torch.allclose(value, field(x, y, torch.tensor(0.4)))
+    for b in range(3):
+        jac = torch.autograd.functional.jacobian(lambda a: field(a[None], y[b:b + 1], torch.tensor(0.4))[0], x[b])
+        assert torch.allclose(div[b], torch.trace(jac)), (div[b], torch.trace(jac))
+
+
+def test_one_observation_moves_a_one_step_local_sbf_only_within_the_radius():
+    """One Euler-Maruyama step of local drifts: moving the observation at 6 moves exactly the coordinates
+    within 2 of it (the noise is the same draw in both analyses). More steps spread an observation's
+    reach by the radius per step, as any local dynamics does."""
+    model = _ring_model()
+    x, y = _forecast(model)
+    y_obs = y.mean(axis=0)
+    y_moved = y_obs.copy()
+    y_moved[2] += 2.0
+    out = []
+    for obs in (y_obs, y_moved):
+        flt = gf.filters.make("sbf", seed=0, local=True, radius=2.0, steps=1, spinup_iters=10, spinup_stages=1,
+                              decorrelate=False)
+        flt.declare(model.structure())
+        out.append(flt.assimilate(x, y, obs, model.log_likelihood))
+    moved = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+    assert moved.tolist() == [abs(k - 6) <= 2 for k in range(12)]

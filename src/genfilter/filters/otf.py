@@ -158,9 +158,9 @@ class OTF(LearnedFilter):
         """A displacement whose coordinate k reads its neighbourhood, and a critic that sums local terms."""
         p = self.params
         tables = self.located().neighbourhoods(p.radius)
-        self.map = LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
+        self.map = gnn.LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
                                            layernorm=p.layernorm)).to(self.device)
-        self.critic = LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
+        self.critic = gnn.LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
                                               act=p.act, layernorm=p.layernorm or p.critic_layernorm),
                                  summed=True).to(self.device)
 
@@ -237,20 +237,6 @@ class OTF(LearnedFilter):
 
     def transport(self, x, y, y_obs):
         return self.apply_map(x, y_obs, averaged=True)
-
-
-class LocalField(nn.Module):
-    """A :class:`~genfilter.nn.LocalNet` with one output per coordinate as a map's displacement (B, n),
-    or, ``summed``, as a critic ``f(x, y) = sum_k f_k(x_N(k), y_N(k))`` (B, 1). A critic of this form sees
-    only the neighbourhoods' joint laws, which is what a local map can match with few pairs."""
-
-    def __init__(self, net: "gnn.LocalNet", summed: bool = False) -> None:
-        super().__init__()
-        self.net, self.summed = net, summed
-
-    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        out = self.net(x, y)[..., 0]
-        return out.sum(-1, keepdim=True) if self.summed else out
 
 
 class QuadraticForm(nn.Module):

@@ -21,6 +21,10 @@ Gaussian posterior, unless ``kernel="regression"``. Decorrelated pairs (``decorr
 weaker diffusion ``DECORRELATED_G`` unless ``g`` is given. Measurements: ``docs/notes/code-notes.md``
 (*SBF*). Divergence: exact for ``dim_x <= exact_div_max_dim``, Hutchinson (Rademacher probes) above,
 both from :meth:`genfilter.nn.ConditionalNet.value_and_divergence` (first-order autograd only).
+
+``local=True`` gives both policies local inputs (:class:`~genfilter.nn.LocalField`): coordinate k's drift
+reads only the state and observations within ``radius``, so its divergence is one forward-mode tangent per
+row, exact at any n; with ``decorrelate=True`` the gain is tapered to the neighbourhood.
 """
 from __future__ import annotations
 
@@ -30,10 +34,10 @@ from typing import ClassVar
 import torch
 from torch import nn
 
-from ..nn import EMA, ConditionalNet, OptimConfig, derangement, fit as fit_module
+from ..nn import EMA, ConditionalNet, LocalField, LocalNet, OptimConfig, derangement, fit as fit_module
 from ..params import int_range, like, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, NetParams, TimeParams,
-                      TrainingParams)
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalParams, NetParams,
+                      TimeParams, TrainingParams)
 
 __all__ = ["SBF", "SBFParams", "SchrodingerBridge", "DECORRELATED_G"]
 
@@ -45,7 +49,7 @@ DECORRELATED_G = 0.3
 
 
 @dataclass(frozen=True, kw_only=True)
-class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams):
+class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams, LocalParams):
     """Hyper-parameters of SBF; the architecture (both policies alike) is :class:`NetParams`."""
 
     owner = "sbf"
@@ -79,6 +83,15 @@ class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams):
     exact_div_max_dim: int = param(4, lo=0, hi=10**4,
                                    doc="exact divergence up to this state dimension, Hutchinson above")
     hutchinson_probes: int = param(1, lo=1, hi=1000, doc="Rademacher probes per row above that dimension")
+    local: bool = param(False, keyless_default=True,
+                        doc="local policies (a model that declares positions; Lorenz-96): coordinate k's drift "
+                            "reads the state and observations within `radius`; the divergence is then exact")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.local and self.affine:
+            raise ValueError(f"{self._owner()}: local=True cannot take affine=True (a dense affine path); "
+                             "use decorrelate=True, whose gain a local policy tapers")
 
 
 # -- the bridge trainer -----------------------------------------------------------------------
@@ -98,16 +111,20 @@ class SchrodingerBridge:
     boundaries). Tensors live on ``device``; all randomness comes from ``gen``.
     """
 
-    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator) -> None:
+    def __init__(self, dim_x: int, dim_y: int, p: SBFParams, *, device: str, gen: torch.Generator,
+                 tables=None) -> None:
         self.p, self.device, self.gen = p, device, gen
         self.batch = p.batch_size   # trajectories per gradient step; SBF.fit sets it per regime
         self.dim_x, self.dim_y = dim_x, dim_y
         self.K, self.g = p.steps, p.g
+        time = dict(time_dim=p.time_dim, time_scale=p.time_scale, time_max_period=p.time_max_period)
 
-        def policy() -> ConditionalNet:
+        def policy() -> nn.Module:
+            if tables is not None:   # local drifts (``local``): (x_table, y_table) of the neighbourhoods
+                return LocalField(LocalNet(*tables, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
+                                           layernorm=p.layernorm, **time)).to(device)
             return ConditionalNet(dim_x, dim_y, dim_x, width=p.width, depth=p.depth, act=p.act,
-                                  layernorm=p.layernorm, zero_out=True, linear=p.affine, time_dim=p.time_dim,
-                                  time_scale=p.time_scale, time_max_period=p.time_max_period).to(device)
+                                  layernorm=p.layernorm, zero_out=True, linear=p.affine, **time).to(device)
 
         self.fwd, self.bwd = policy(), policy()                 # Z and Ẑ, both start at zero
         self.ema_fwd = EMA(self.fwd, p.ema_decay, warmup=True) if p.ema_decay > 0 else None
@@ -118,7 +135,7 @@ class SchrodingerBridge:
         self.taus = grid.to(device=device, dtype=torch.float32)
         self.dts = (grid[1:] - grid[:-1]).tolist()
         self.labels = (0.5 * (grid[1:] + grid[:-1])).to(device=device, dtype=torch.float32)
-        self.exact_div = dim_x <= p.exact_div_max_dim
+        self.exact_div = dim_x <= p.exact_div_max_dim or tables is not None   # a local divergence is exact
         self.trained_fwd = False   # Z is still identically zero: its simulation needs no net
         self.trained_bwd = False
         # per label j, the box [lo, hi] (K, n) of the points each policy was last fitted on; a
@@ -271,7 +288,13 @@ class SBF(LearnedFilter):
         p = self.params
         if self.decorrelated and "g" not in self.explicit:
             p = p.replace(g=DECORRELATED_G)
-        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen)
+        tables = self.located().neighbourhoods(p.radius) if p.local else None
+        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen, tables=tables)
+
+    def local_taper(self) -> float | None:
+        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
+        p = self.params
+        return (p.gain_radius or p.radius / 2.0) if p.local else None
 
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p, br = self.params, self.bridge

@@ -278,11 +278,17 @@ class LocalNet(nn.Module):
         masks = [m.float() for m in (xt >= 0, yt >= 0) if not bool(m.all())]
         self.register_buffer("masks", torch.cat(masks, dim=1) if masks else torch.zeros(xt.shape[0], 0))
         self.register_buffer("onehot", torch.eye(self.dim_x) if coordinate_input else torch.zeros(self.dim_x, 0))
+        # where coordinate k itself sits in its row (-1 if a row leaves it out): the divergence's column
+        own = xt == torch.arange(self.dim_x)[:, None]
+        if not bool(own.any(1).all()):
+            raise ValueError("every row of x_table must hold its own coordinate (distance 0 is within any radius)")
+        self.register_buffer("self_column", own.float().argmax(1))
         self.embed = TimeEmbedding(time_dim, time_scale, time_max_period) if time_dim else None
         inputs = xt.shape[1] + yt.shape[1] + self.masks.shape[1] + self.onehot.shape[1] + time_dim
         self.net = ResMLP(inputs, per_coord, width=width, depth=depth, act=act, layernorm=layernorm, zero_out=True)
 
-    def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+    def rows(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        """The (B, n, inputs) rows: the x neighbourhood first (so a Jacobian in it is the first columns)."""
         B, n = x.shape
         if y.shape[0] != B:
             y = y.expand(B, -1)
@@ -292,7 +298,43 @@ class LocalNet(nn.Module):
         if self.embed is not None:
             emb = time_features(tau, self.embed, x)
             parts.append(emb[:, None, :].expand(B, n, emb.shape[1]))
-        return self.net(torch.cat(parts, dim=-1))
+        return torch.cat(parts, dim=-1)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        return self.net(self.rows(x, y, tau))
+
+    def value_and_divergence(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None,
+                             probes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(f (B, n), ∇_x · f (B,))`` of a one-output field (``per_coord=1``), the divergence exact.
+
+        f_k reads x_k at one column of its own row, so ``∂f_k/∂x_k`` is that row's derivative in that
+        column: one forward-mode tangent per row, whatever n (``probes`` is accepted and ignored)."""
+        B, n = x.shape
+        r = self.rows(x, y, tau).reshape(B * n, -1)
+        kx = self.x_index.shape[1]
+        tangent = torch.nn.functional.one_hot(self.self_column, kx).to(r.dtype)       # (n, kx)
+        out, jv = self.net.jvp(r, tangent.repeat(B, 1)[:, None, :])
+        return out.reshape(B, n), jv.reshape(B, n).sum(-1)
+
+
+class LocalField(nn.Module):
+    """A one-output :class:`LocalNet` as a field over the state, ``f(x, y[, tau])`` (B, n): a map's
+    displacement or a bridge's drift; ``summed``: the scalar ``sum_k f_k(x_N(k), y_N(k))`` (B, 1), a
+    critic that sees only the neighbourhoods' joint laws."""
+
+    def __init__(self, net: LocalNet, summed: bool = False) -> None:
+        super().__init__()
+        self.net, self.summed = net, summed
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        out = self.net(x, y, tau)[..., 0]
+        return out.sum(-1, keepdim=True) if self.summed else out
+
+    def value_and_divergence(self, x, y, tau=None, probes=None):
+        """The field and its exact x-divergence (:meth:`LocalNet.value_and_divergence`)."""
+        if self.summed:
+            raise ValueError("a summed (scalar) field has no divergence")
+        return self.net.value_and_divergence(x, y, tau)
 
 
 def count_parameters(module: nn.Module) -> int:
