@@ -94,6 +94,12 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, Ke
                           doc="how a mini-batch pairs sources with targets: 'independent' draws, or 'ot', the "
                               "assignment of least squared distance (straighter paths; where the pairs are "
                               "decorrelated, a field near zero, so the map stays near the EnKF's update)")
+    confine: bool = param(False, keyless_default=True,
+                          doc="evaluate the field at the state clamped to the box of the forecast (widened by a "
+                              "tenth of its width on each side): a trajectory that strays beyond the training "
+                              "points meets the network's extrapolation there, which heavy online training can "
+                              "make steep enough to stall the ODE or throw the particle away")
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.lam > 0 and not (self.eps > 0 and self.denoiser_weight > 0):
@@ -293,9 +299,14 @@ class InterpolantFilter(LearnedFilter):
     def transport(self, x, y, y_obs):
         p = self.params
         net = self.ema.module if self.ema is not None else self.net
+        box = None
+        if p.confine:   # the training points' range (standardised), widened by a tenth on each side
+            lo, hi = x.min(0).values, x.max(0).values
+            box = (lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
+        inside = (lambda xi: xi) if box is None else (lambda xi: torch.maximum(torch.minimum(xi, box[1]), box[0]))
         if p.lam == 0:
             def field(tau: float, xi: torch.Tensor) -> torch.Tensor:
-                return net(xi, y_obs, tau, need_eta=False)[0]
+                return net(inside(xi), y_obs, tau, need_eta=False)[0]
 
             if p.ode_tol > 0:
                 try:
@@ -309,7 +320,7 @@ class InterpolantFilter(LearnedFilter):
         lam, n_eps = p.lam, p.eps
 
         def drift(tau: float, xi: torch.Tensor) -> torch.Tensor:
-            b, eta = net(xi, y_obs, tau)
+            b, eta = net(inside(xi), y_obs, tau)
             # marginal-preserving drift b − (λ²γ/2)η (the paper's printed b + (λ²γ²/2)η is wrong)
             return b - (0.5 * lam**2 * gamma(tau, n_eps)) * eta
 

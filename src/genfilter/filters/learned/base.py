@@ -176,11 +176,15 @@ class LearnedFilter(Filter):
         self.fixed_x = torch.as_tensor(std.fixed_x, device=self.device)
         x_std, y_std = std.x(x), std.y(y)
         xs, ys, yo = self.tensor(x_std), self.tensor(y_std), self.tensor(std.y(y_obs[None, :]))
+        xs_fit, ys_fit = xs, ys
+        if p.obs_draws > 1:   # the training pairs: each particle with its own y and M - 1 fresh draws
+            xd, yd = self._more_draws(x_forecast, y, gain)
+            xs_fit, ys_fit = self.tensor(std.x(xd)), self.tensor(std.y(yd))
         self.pair_regression = (_pair_regression(x_std, y_std, self.tensor)
                                 if getattr(p, "kernel", "isotropic") == "regression" else None)
         iters = p.spinup_iters if spinup else p.online_iters
         store = active_store() if spinup else None
-        key = spinup_key(self, xs, ys) if store is not None else None
+        key = spinup_key(self, xs_fit, ys_fit) if store is not None else None
         if key is not None and key in store:
             state, log, seconds = store[key]
             self.__dict__.update(copy.deepcopy(state))
@@ -194,7 +198,7 @@ class LearnedFilter(Filter):
                 self.built, self.dims = True, (n, m)
             synchronize(self.device)
             t0 = time.perf_counter()
-            log = self.fit(xs, ys, iters=iters, spinup=spinup) or {}
+            log = self.fit(xs_fit, ys_fit, iters=iters, spinup=spinup) or {}
             synchronize(self.device)
             t1 = time.perf_counter()
             if key is not None:
@@ -231,6 +235,21 @@ class LearnedFilter(Filter):
         xa[:, fixed] = x_forecast[:, fixed]
         _keep_determined(xa, x_forecast, y, y_obs, gain)
         return xa
+
+    def _more_draws(self, x: np.ndarray, y: np.ndarray, gain: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``obs_draws = M`` pairs per particle: (x^i, y^i) and M − 1 fresh ``y = h(x^i) + N(0, R)`` from the
+        declared observation model (from the filter's seed and step), decorrelated by the same gain."""
+        structure = getattr(self, "structure", None)
+        if structure is None or not structure.gaussian:
+            raise ValueError(f"{self.name}: obs_draws > 1 needs a model that declares y = h(x) + N(0, R)")
+        M, N = self.params.obs_draws, x.shape[0]
+        rng = np.random.default_rng([self.seed, self.step, 7919])
+        hx = np.asarray(structure.h(x), dtype=np.float64)
+        chol = np.linalg.cholesky(np.asarray(structure.obs_cov, dtype=np.float64))
+        fresh = hx[None] + rng.standard_normal((M - 1, N, hx.shape[1])) @ chol.T
+        yd = np.concatenate([y[None], fresh]).reshape(M * N, -1)
+        xd = np.tile(x, (M, 1))
+        return (xd if gain is None else xd - yd @ gain.T), yd
 
     def decorrelation_gain(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The gain K of ``u = x − K y``: the ensemble's regression of x on y (or the declared one). A filter

@@ -70,6 +70,11 @@ class TrainingParams(FilterParams):
     sizing: str = param("auto", choices=("auto", "fixed"),
                         doc="auto: the settings not given explicitly follow the problem's size (n, m, N) by the "
                             "filter's size_rule; fixed: the defaults as written, at every size")
+    obs_draws: int = param(1, lo=1, hi=1000, keyless_default=True,
+                           doc="observation draws per particle in the training pairs (a model that declares "
+                               "y = h(x) + N(0, R)): each forecast x is paired with its simulated y and M − 1 "
+                               "fresh ones, so the map sees the likelihood's spread at every particle, not one "
+                               "draw of it (M x the pairs; the transport moves the N particles)")
     members: int = param(1, lo=1, hi=16, keyless_default=True,
                          doc="a committee of K copies of the filter, independently initialised and trained on the "
                              "same pairs, each carrying a fresh random 1/K of the particles at every step: their "
