@@ -80,8 +80,9 @@ class _Recorder(nn.Module):
 @pytest.mark.parametrize("confine", [False, True])
 def test_confine_keeps_the_fields_inputs_inside_the_forecasts_box(confine):
     """With a steep field that pushes every particle far out, the unconfined ODE evaluates the network
-    well beyond the forecast's range; confined, every evaluation is inside the box widened by a tenth of its
-    width (a clamp to the wrong bounds, or one applied to the output, would fail)."""
+    well beyond the forecast's range and carries the particles there; confined, every evaluation is inside
+    the box widened by a tenth of its width, and so is FMF's analysis, whose velocity is kept pointing at an
+    endpoint in the box (a clamp to the wrong bounds, or one of the inputs alone, would fail)."""
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     x = rng.standard_normal((50, 2))
@@ -90,9 +91,9 @@ def test_confine_keeps_the_fields_inputs_inside_the_forecasts_box(confine):
     rec = _Recorder(flt.net, scale=50.0)
     flt.net = rec
     xs = torch.as_tensor(x, dtype=torch.float32)
-    flt.transport(xs, xs, torch.zeros(1, 2))
+    xa = flt.transport(xs, xs, torch.zeros(1, 2))
     seen = torch.cat(rec.seen)
     lo, hi = xs.min(0).values, xs.max(0).values
-    pad = 0.1 * (hi - lo) + 1e-6
-    inside = bool(((seen >= lo - pad) & (seen <= hi + pad)).all())
-    assert inside == confine
+    pad = 0.1 * (hi - lo) + 1e-4
+    within = lambda v: bool(((v >= lo - pad) & (v <= hi + pad)).all())
+    assert within(seen) == confine and within(xa) == confine

@@ -96,7 +96,8 @@ class InterpolantParams(NetParams, TimeParams, TrainingParams, HoldoutParams, Ke
                               "decorrelated, a field near zero, so the map stays near the EnKF's update)")
     confine: bool = param(False, keyless_default=True,
                           doc="evaluate the field at the state clamped to the box of the forecast (widened by a "
-                              "tenth of its width on each side): a trajectory that strays beyond the training "
+                              "tenth of its width on each side), and for FMF keep the endpoint the velocity points "
+                              "at, x + (1 - tau) b, in that box: a trajectory that strays beyond the training "
                               "points meets the network's extrapolation there, which heavy online training can "
                               "make steep enough to stall the ODE or throw the particle away")
 
@@ -306,16 +307,22 @@ class InterpolantFilter(LearnedFilter):
         inside = (lambda xi: xi) if box is None else (lambda xi: torch.maximum(torch.minimum(xi, box[1]), box[0]))
         if p.lam == 0:
             def field(tau: float, xi: torch.Tensor) -> torch.Tensor:
-                return net(inside(xi), y_obs, tau, need_eta=False)[0]
+                b = net(inside(xi), y_obs, tau, need_eta=False)[0]
+                if box is not None and p.eps == 0:
+                    # FMF: x_tau + (1 - tau) b estimates the endpoint E[x_1 | x_tau], which lies in the box
+                    gap = max(1.0 - float(tau), 1e-3)
+                    return (inside(xi + gap * b) - xi) / gap
+                return b
 
+            end = inside if p.eps == 0 else (lambda xi: xi)   # FMF confined: its endpoint in the box
             if p.ode_tol > 0:
                 try:
                     xa, steps = odeint_adaptive(field, x, tol=p.ode_tol, min_steps=p.steps)
                 except IntegrationError as exc:   # name the filter and step, as the other run-time failures do
                     raise IntegrationError(f"{self.where()}, analysis step {self.step}: {exc}") from None
                 self.transport_info = {"ode_steps": steps}
-                return xa
-            return odeint(field, x, steps=p.steps, method=p.ode_solver)
+                return end(xa)
+            return end(odeint(field, x, steps=p.steps, method=p.ode_solver))
 
         lam, n_eps = p.lam, p.eps
 
