@@ -156,3 +156,14 @@ def test_one_observation_moves_a_one_step_local_sbf_only_within_the_radius():
         out.append(flt.assimilate(x, y, obs, model.log_likelihood))
     moved = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
     assert moved.tolist() == [abs(k - 6) <= 2 for k in range(12)]
+
+
+def test_local_policies_keep_the_written_trajectory_batch_and_width():
+    """Local inputs do not grow with n: the size rule must not grow a local SBF's batch or width for n = 40
+    (a 4x batch made each spin-up step of Lorenz-96 at N = 100 about 10^5 rows), while a global one's grows."""
+    from genfilter.filters.sbf import SBF
+
+    local = SBF.size_rule(SBF.Params(local=True), 40, 40, 1000, given=frozenset({"local"}))
+    dense = SBF.size_rule(SBF.Params(), 40, 40, 1000)
+    assert "batch_size" not in local and "width" not in local
+    assert dense["batch_size"] > SBF.Params().batch_size

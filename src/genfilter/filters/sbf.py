@@ -284,6 +284,16 @@ class SBF(LearnedFilter):
                                "steps": int_range(10, 40), "g": log_range(0.3, 3.0)},
                     "stage2": {**ONLINE_SPACE, "online_batch_size": int_range(16, 128, log=True)}}
 
+    @classmethod
+    def size_rule(cls, base, dim_x, dim_y, n_particles, given=frozenset()):
+        """The shared rule; local policies keep the written trajectory batch and widths, since their inputs
+        do not grow with n (a 4x batch for Lorenz-96's 80 inputs made each spin-up step 10^5 rows)."""
+        rule = super().size_rule(base, dim_x, dim_y, n_particles, given)
+        if base.local:
+            rule.pop("batch_size", None)
+            rule.pop("width", None)
+        return rule
+
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
         if self.decorrelated and "g" not in self.explicit:
