@@ -224,15 +224,14 @@ class InterpolantFilter(LearnedFilter):
     # -- LearnedFilter pieces --------------------------------------------------------------------
     def build(self, dim_x: int, dim_y: int) -> None:
         p = self.params
-        tables = self.located().neighbourhoods(p.radius) if p.field == "local" else None
-        self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(), tables=tables).to(self.device)
+        self.net = _Fields(dim_x, dim_y, p, denoiser=self._uses_denoiser(),
+                           tables=self.neighbourhood_tables()).to(self.device)
         self.ema = gnn.EMA(self.net, p.ema_decay) if p.ema_decay > 0 else None
 
-    def local_taper(self) -> float | None:
-        """With ``field="local"``, the decorrelation gain's taper half-width (``gain_radius``, or half the
-        radius): u = x − K y of a coordinate then holds only the observations its field reads."""
-        p = self.params
-        return (p.gain_radius or p.radius / 2.0) if p.field == "local" else None
+    def is_local(self) -> bool:
+        """``field="local"``: the decorrelation gain is then tapered, so that u = x − K y of a coordinate
+        holds only the observations its field reads."""
+        return self.params.field == "local"
 
     def _uses_denoiser(self) -> bool:
         p = self.params

@@ -40,7 +40,7 @@ from ..nn import fit as nn_fit
 from ..nn.monotone import LocalMonotoneMap, MonotoneTriangularMap
 from ..params import choice, int_range, like, linear_range, param
 from .enkf import ensemble_gain
-from .learned import (KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, LocalParams, NetParams,
+from .learned import (KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, LearnedFilter, LocalMapParams, NetParams,
                       TrainingParams, level_rate, online_passes, pairs_per_input)
 
 # InversionError and MonotoneTriangularMap are re-exported: their homes are genfilter.errors and
@@ -49,7 +49,7 @@ __all__ = ["KRF", "KRFParams", "InversionError", "MonotoneTriangularMap"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class KRFParams(TrainingParams, NetParams, HoldoutParams, LocalParams):
+class KRFParams(TrainingParams, NetParams, HoldoutParams, LocalMapParams):
     """Hyper-parameters of KRF: the trunk's architecture (``width``, ``depth``, ``act``,
     ``layernorm`` of :class:`NetParams`), the head and quadrature, the inversion, training."""
 
@@ -81,15 +81,6 @@ class KRFParams(TrainingParams, NetParams, HoldoutParams, LocalParams):
     decorrelate: bool | str = like(TrainingParams, "decorrelate", False,
                                    doc="as for the other learned filters, but off by default: KRF's likelihood fit "
                                        "lost on linear-Gaussian posteriors with it; its own linear part is ``affine``")
-    local: bool = param(False, keyless_default=True,
-                        doc="a sparse triangular map: component k reads only the observations and the earlier "
-                            "coordinates within `radius` (a model that declares positions; Lorenz-96)")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.local and self.affine:
-            raise ValueError(f"{self._owner()}: local=True cannot take affine=True (a dense Cholesky factor); "
-                             "use decorrelate=True, whose gain a local map tapers")
 
 
 # Pairs per input (the size rule's r) up to which KRF's y-smoothing keeps its written bandwidth.
@@ -148,15 +139,11 @@ class KRF(LearnedFilter):
         p = self.params
         shape = dict(width=p.width, depth=p.depth, head_width=p.head_width, quad_nodes=p.quad_nodes,
                      slope_floor=p.slope_floor, act=p.act, layernorm=p.layernorm)
-        if p.local:
-            self.net = LocalMonotoneMap(*self.located().neighbourhoods(p.radius), dim_y, **shape).to(self.device)
+        tables = self.neighbourhood_tables()
+        if tables is not None:
+            self.net = LocalMonotoneMap(*tables, dim_y, **shape).to(self.device)
         else:
             self.net = MonotoneTriangularMap(dim_x, dim_y, **shape).to(self.device)
-
-    def local_taper(self) -> float | None:
-        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
-        p = self.params
-        return (p.gain_radius or p.radius / 2.0) if p.local else None
 
     def _affine(self, x: torch.Tensor, y: torch.Tensor) -> None:
         """The ensemble's affine KR map ``w = L^{-1}(x - K y)`` (lower-triangular in x).

@@ -39,7 +39,7 @@ from torch import nn
 
 from .. import nn as gnn
 from ..params import int_range, like, linear_range, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalParams, NetParams,
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalMapParams, NetParams,
                       TrainingParams, few_pairs_for_many_inputs, input_width, level_rate, many_inputs)
 
 __all__ = ["OTF", "OTFParams"]
@@ -48,7 +48,7 @@ RULE_MEMBERS = 2            # the committee where the size rule sets one (OTF.si
 
 
 @dataclass(frozen=True, kw_only=True)
-class OTFParams(NetParams, TrainingParams, KernelParams, LocalParams):
+class OTFParams(NetParams, TrainingParams, KernelParams, LocalMapParams):
     """Hyper-parameters of OTF. ``spinup_iters``/``online_iters`` count outer iterations, each made of
     ``map_steps`` steps on the map and one on the critic; ``lr``/``online_lr`` are the map's rates.
     :class:`NetParams` sizes the map T (its ``act`` and ``layernorm`` apply to both networks)."""
@@ -77,16 +77,7 @@ class OTFParams(NetParams, TrainingParams, KernelParams, LocalParams):
                              "(without it the online steps collapsed Lorenz-63 ensembles)")
     affine: bool = param(False, doc="an affine path in T and a quadratic form in f (zero at start): the "
                                     "Gaussian case's exact map and critic, so the networks learn only the rest")
-    local: bool = param(False, keyless_default=True,
-                        doc="local networks (a model that declares positions; Lorenz-96): coordinate k's "
-                            "displacement reads the state and observations within `radius`, and the critic is "
-                            "a sum of such local terms, so the max-min matches each neighbourhood's joint law")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.local and (self.gradient_map or self.affine):
-            raise ValueError(f"{self._owner()}: local=True cannot take gradient_map or affine (dense maps); "
-                             "use decorrelate=True, whose gain a local map tapers")
+    dense_options = ("gradient_map", "affine")   # local=True cannot take them (LocalMapParams)
 
 
 class OTF(LearnedFilter):
@@ -157,17 +148,12 @@ class OTF(LearnedFilter):
     def _build_local(self, dim_y: int) -> None:
         """A displacement whose coordinate k reads its neighbourhood, and a critic that sums local terms."""
         p = self.params
-        tables = self.located().neighbourhoods(p.radius)
+        tables = self.neighbourhood_tables()
         self.map = gnn.LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.width, depth=p.depth, act=p.act,
                                            layernorm=p.layernorm)).to(self.device)
         self.critic = gnn.LocalField(gnn.LocalNet(*tables, dim_y, 1, width=p.critic_width, depth=p.critic_depth,
                                               act=p.act, layernorm=p.layernorm or p.critic_layernorm),
                                  summed=True).to(self.device)
-
-    def local_taper(self) -> float | None:
-        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
-        p = self.params
-        return (p.gain_radius or p.radius / 2.0) if p.local else None
 
     def apply_map(self, x: torch.Tensor, y: torch.Tensor, *, averaged: bool = False) -> torch.Tensor:
         """``T(x, y) = x + net(x, y)`` (standardised units); ``averaged``: the EMA weights, if kept."""

@@ -36,7 +36,7 @@ from torch import nn
 
 from ..nn import EMA, ConditionalNet, LocalField, LocalNet, OptimConfig, derangement, fit as fit_module
 from ..params import int_range, like, log_range, param
-from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalParams, NetParams,
+from .learned import (ONLINE_SPACE, TRAINING_SPACE, KernelParams, LearnedFilter, LocalMapParams, NetParams,
                       TimeParams, TrainingParams)
 
 __all__ = ["SBF", "SBFParams", "SchrodingerBridge", "DECORRELATED_G"]
@@ -49,7 +49,7 @@ DECORRELATED_G = 0.3
 
 
 @dataclass(frozen=True, kw_only=True)
-class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams, LocalParams):
+class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams, LocalMapParams):
     """Hyper-parameters of SBF; the architecture (both policies alike) is :class:`NetParams`."""
 
     owner = "sbf"
@@ -83,15 +83,6 @@ class SBFParams(NetParams, TimeParams, TrainingParams, KernelParams, LocalParams
     exact_div_max_dim: int = param(4, lo=0, hi=10**4,
                                    doc="exact divergence up to this state dimension, Hutchinson above")
     hutchinson_probes: int = param(1, lo=1, hi=1000, doc="Rademacher probes per row above that dimension")
-    local: bool = param(False, keyless_default=True,
-                        doc="local policies (a model that declares positions; Lorenz-96): coordinate k's drift "
-                            "reads the state and observations within `radius`; the divergence is then exact")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.local and self.affine:
-            raise ValueError(f"{self._owner()}: local=True cannot take affine=True (a dense affine path); "
-                             "use decorrelate=True, whose gain a local policy tapers")
 
 
 # -- the bridge trainer -----------------------------------------------------------------------
@@ -298,13 +289,8 @@ class SBF(LearnedFilter):
         p = self.params
         if self.decorrelated and "g" not in self.explicit:
             p = p.replace(g=DECORRELATED_G)
-        tables = self.located().neighbourhoods(p.radius) if p.local else None
-        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen, tables=tables)
-
-    def local_taper(self) -> float | None:
-        """With ``local``, the decorrelation gain's taper half-width (``gain_radius``, or half the radius)."""
-        p = self.params
-        return (p.gain_radius or p.radius / 2.0) if p.local else None
+        self.bridge = SchrodingerBridge(dim_x, dim_y, p, device=self.device, gen=self.gen,
+                                        tables=self.neighbourhood_tables())
 
     def fit(self, x: torch.Tensor, y: torch.Tensor, *, iters: int, spinup: bool) -> dict:
         p, br = self.params, self.bridge

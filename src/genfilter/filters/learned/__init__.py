@@ -8,7 +8,7 @@ spaces; :mod:`.sizing` the size rule; :mod:`.standardize` the standardisation of
 from .base import LINEAR_SHARE, LearnedFilter, linear_share
 from .committee import MEMBER_SEED_STRIDE
 from .params import (BUDGET_LEVELS, DECORRELATE, KERNELS, ONLINE_SPACE, TRAINING_SPACE, HoldoutParams, KernelParams,
-                     LocalParams, NetParams, TimeParams, TrainingParams)
+                     LocalMapParams, LocalParams, NetParams, TimeParams, TrainingParams)
 from .projection import DETERMINED_RESIDUAL, EXTRAPOLATION_WARN, MAX_COMBINATION_DIM
 from .projection import _pair_regression  # noqa: F401  (tests read the regression kernel's gain)
 from .sizing import (GROWTH_CAP, PASS_EXPONENT, REFERENCE_INPUTS, REFERENCE_N, REFERENCE_PAIRS_PER_INPUT, WIDTH_CLIP,
@@ -17,7 +17,7 @@ from .sizing import (GROWTH_CAP, PASS_EXPONENT, REFERENCE_INPUTS, REFERENCE_N, R
 from .spinup_cache import reuse_spinups
 from .standardize import Standardizer
 
-__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams", "LocalParams",
+__all__ = ["LearnedFilter", "TrainingParams", "NetParams", "TimeParams", "HoldoutParams", "KernelParams", "LocalParams", "LocalMapParams",
            "Standardizer", "BUDGET_LEVELS", "MEMBER_SEED_STRIDE",
            "sized_settings", "pairs_per_input", "many_inputs", "few_pairs_for_many_inputs", "input_width", "input_growth",
            "trajectory_growth", "online_passes",

@@ -239,9 +239,7 @@ class LearnedFilter(Filter):
     def _more_draws(self, x: np.ndarray, y: np.ndarray, gain: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """``obs_draws = M`` pairs per particle: (x^i, y^i) and M − 1 fresh ``y = h(x^i) + N(0, R)`` from the
         declared observation model (from the filter's seed and step), decorrelated by the same gain."""
-        structure = getattr(self, "structure", None)
-        if structure is None or not structure.gaussian:
-            raise ValueError(f"{self.name}: obs_draws > 1 needs a model that declares y = h(x) + N(0, R)")
+        structure = self.declared("obs_draws > 1")
         M, N = self.params.obs_draws, x.shape[0]
         rng = np.random.default_rng([self.seed, self.step, 7919])
         hx = np.asarray(structure.h(x), dtype=np.float64)
@@ -256,9 +254,7 @@ class LearnedFilter(Filter):
         whose map is local tapers it by Gaspari–Cohn at :meth:`local_taper` (the far entries of a sampled
         gain are noise that a local map cannot undo)."""
         if self.params.gain == "declared":
-            structure = getattr(self, "structure", None)
-            if structure is None or not structure.gaussian:
-                raise ValueError(f"{self.name}: gain='declared' needs a model that declares y = h(x) + N(0, R)")
+            structure = self.declared("gain='declared'")
             gain = declared_gain(x, np.asarray(structure.h(x), dtype=np.float64), structure.obs_cov)
         else:
             gain = ensemble_gain(x, y)
@@ -267,9 +263,26 @@ class LearnedFilter(Filter):
             gain = gain * gaspari_cohn(self.located().distances(), half)
         return gain
 
+    def declared(self, what: str) -> Structure:
+        """The declared structure, which ``what`` needs to hold ``y = h(x) + N(0, R)``."""
+        structure = getattr(self, "structure", None)
+        if structure is None or not structure.gaussian:
+            raise ValueError(f"{self.name}: {what} needs a model that declares y = h(x) + N(0, R)")
+        return structure
+
+    def is_local(self) -> bool:
+        """Whether the map is local (``local=True``; the interpolants say it by ``field="local"``)."""
+        return bool(getattr(self.params, "local", False))
+
     def local_taper(self) -> float | None:
-        """The half-width of the decorrelation gain's taper where the map is local, else None (global)."""
-        return None
+        """The half-width of the decorrelation gain's taper where the map is local (``gain_radius``, or
+        half the radius), else None (global)."""
+        p = self.params
+        return (p.gain_radius or p.radius / 2.0) if self.is_local() else None
+
+    def neighbourhood_tables(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """A local map's (x_table, y_table) at ``radius`` (:meth:`Structure.neighbourhoods`), else None."""
+        return self.located().neighbourhoods(self.params.radius) if self.is_local() else None
 
     def located(self) -> Structure:
         """The declared structure, which a local map needs positions in."""

@@ -123,6 +123,25 @@ class LocalParams(Params):
 
 
 @dataclass(frozen=True, kw_only=True)
+class LocalMapParams(LocalParams):
+    """``local=True`` for the filters whose networks are otherwise dense (KRF, OTF, SBF); a local map cannot
+    take the dense options its filter names in ``dense_options``."""
+
+    dense_options = ("affine",)
+    local: bool = param(False, keyless_default=True,
+                        doc="a local map (a model that declares positions; Lorenz-96): each coordinate's part of "
+                            "the map reads only the state and the observations within `radius` (the filter's "
+                            "page says what that means for it)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in self.dense_options:
+            if self.local and getattr(self, name):
+                raise ValueError(f"{self._owner()}: local=True cannot take {name}=True (a dense map); "
+                                 "use decorrelate=True, whose gain a local map tapers")
+
+
+@dataclass(frozen=True, kw_only=True)
 class KernelParams(Params):
     """The shape of the kernel smoothing of the training pairs (:meth:`LearnedFilter.smooth_pairs`), for the
     filters that smooth the pairs' x (OTF, SBF, FMF, SIF; KRF smooths y alone)."""
