@@ -21,6 +21,22 @@ def _forecast(model, N=60, seed=0):
     return x, y
 
 
+def _moved_by_one_observation(name, radius, **settings):
+    """Which coordinates of a local filter's analysis change when the observation at position 6 moves by 2
+    (the same forecast, seed and draws in both analyses)."""
+    model = _ring_model()
+    x, y = _forecast(model)
+    y_obs = y.mean(axis=0)
+    y_moved = y_obs.copy()
+    y_moved[2] += 2.0
+    out = []
+    for obs in (y_obs, y_moved):
+        flt = gf.filters.make(name, seed=0, local=True, radius=radius, decorrelate=False, **settings)
+        flt.declare(model.structure())
+        out.append(flt.assimilate(x, y, obs, model.log_likelihood))
+    return np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+
+
 def test_a_sparse_triangular_map_reads_earlier_neighbours_and_near_observations_only():
     """The Jacobian of S_k: in x, nonzero exactly at k and at the neighbours j < k within the radius (on the
     ring, 11 and 10 come before 0 in no row, and are before 11's other neighbours in row 11's); in y,
@@ -46,19 +62,7 @@ def test_one_observation_moves_krf_only_from_its_neighbourhood_on_along_the_orde
     its earlier neighbours: moving the observation at 6 leaves coordinates 0-3 exactly as they were (none
     reads it, nor reads a coordinate that does), moves 4-8 directly and 9-11 through the chain. With
     radius n/2 every coordinate reads every observation."""
-    model = _ring_model()
-    x, y = _forecast(model)
-    y_obs = y.mean(axis=0)
-    y_moved = y_obs.copy()
-    y_moved[2] += 2.0
-    moved = {}
-    for radius in (2.0, 6.0):
-        out = []
-        for obs in (y_obs, y_moved):
-            flt = gf.filters.make("krf", seed=0, local=True, radius=radius, spinup_iters=30, decorrelate=False)
-            flt.declare(model.structure())
-            out.append(flt.assimilate(x, y, obs, model.log_likelihood))
-        moved[radius] = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+    moved = {radius: _moved_by_one_observation("krf", radius, spinup_iters=30) for radius in (2.0, 6.0)}
     assert moved[2.0].tolist() == [k >= 4 for k in range(12)]
     assert moved[6.0].all()
 
@@ -66,19 +70,7 @@ def test_one_observation_moves_krf_only_from_its_neighbourhood_on_along_the_orde
 def test_one_observation_moves_local_otf_only_within_the_radius():
     """OTF's local analysis is one evaluation of a map whose coordinate k reads its neighbourhood: moving
     the observation at 6 moves exactly the coordinates within 2 of it (with radius n/2, all of them)."""
-    model = _ring_model()
-    x, y = _forecast(model)
-    y_obs = y.mean(axis=0)
-    y_moved = y_obs.copy()
-    y_moved[2] += 2.0
-    moved = {}
-    for radius in (2.0, 6.0):
-        out = []
-        for obs in (y_obs, y_moved):
-            flt = gf.filters.make("otf", seed=0, local=True, radius=radius, spinup_iters=20, decorrelate=False)
-            flt.declare(model.structure())
-            out.append(flt.assimilate(x, y, obs, model.log_likelihood))
-        moved[radius] = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+    moved = {radius: _moved_by_one_observation("otf", radius, spinup_iters=20) for radius in (2.0, 6.0)}
     assert moved[2.0].tolist() == [abs(k - 6) <= 2 for k in range(12)]
     assert moved[6.0].all()
 
@@ -143,18 +135,7 @@ def test_one_observation_moves_a_one_step_local_sbf_only_within_the_radius():
     """One Euler-Maruyama step of local drifts: moving the observation at 6 moves exactly the coordinates
     within 2 of it (the noise is the same draw in both analyses). More steps spread an observation's
     reach by the radius per step, as any local dynamics does."""
-    model = _ring_model()
-    x, y = _forecast(model)
-    y_obs = y.mean(axis=0)
-    y_moved = y_obs.copy()
-    y_moved[2] += 2.0
-    out = []
-    for obs in (y_obs, y_moved):
-        flt = gf.filters.make("sbf", seed=0, local=True, radius=2.0, steps=1, spinup_iters=10, spinup_stages=1,
-                              decorrelate=False)
-        flt.declare(model.structure())
-        out.append(flt.assimilate(x, y, obs, model.log_likelihood))
-    moved = np.abs(out[1] - out[0]).max(axis=0) > 1e-9
+    moved = _moved_by_one_observation("sbf", 2.0, steps=1, spinup_iters=10, spinup_stages=1)
     assert moved.tolist() == [abs(k - 6) <= 2 for k in range(12)]
 
 
