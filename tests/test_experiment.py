@@ -150,7 +150,9 @@ def test_reproduce_makes_every_figure_table_and_results_md_and_resumes(tmp_path,
     assert n_runs == 2 * 3 * 2 + 2 * 3 * 2 + 2 * 1 * 2 + 2 * 3 * 2
     again = rep.reproduce("tiny", out, workers=1)   # resumes: nothing to run
     assert again == path and len(list((out / "runs").glob("*.json"))) == n_runs
-    est = rep.estimate("tiny")
+    from genfilter.experiment import costs
+
+    est = costs.estimate("tiny")
     assert est["runs"] == n_runs and est["core_hours"] > 0
 
 

@@ -193,35 +193,6 @@ def test_a_sweep_uses_each_levels_preset_for_the_filters_it_has(tmp_path):
     assert [s.build()[1].params.lr for s in specs if s.filter == "fmf"] == [1e-3, 2e-3]
 
 
-def test_cost_model_calibration_from_stored_records(tmp_path):
-    """The dry-run estimate corrected by stored runs: a per-run overhead from the EnKF/SIR runs and a
-    per-filter factor. Catches the factor being applied to the wrong filter or the overhead ignored."""
-    from genfilter.experiment.reproduce import _run_cost, calibration, estimate
-    from genfilter.experiment.spec import RunSpec
-    from genfilter.experiment.store import ResultStore
-
-    store = ResultStore(tmp_path)
-    fmf = RunSpec(model="quadratic", filter="fmf", n_particles=1000, n_steps=10, model_params={"dim": 10})
-    enkf = RunSpec(model="quadratic", filter="enkf", n_particles=1000, n_steps=10, model_params={"dim": 10})
-    for spec, wall in ((enkf, 2.0), (fmf, 2.0 + 3 * _run_cost(fmf))):
-        cfg = spec.config()
-        store.write({"status": "ok", "hash": spec.key(), "config": cfg, "spec": __import__("dataclasses").asdict(spec),
-                   "filter": spec.filter, "wall_seconds": wall, "summary": {}})
-    cal = calibration(tmp_path)
-    assert cal["overhead"] == 2.0 and cal["factors"] == {"fmf": pytest.approx(3.0)}
-    plain = estimate("quick", filters=["fmf"], calibrated={})   # the bench figures alone
-    fixed = estimate("quick", filters=["fmf"], calibrated=cal)
-    from genfilter.experiment.reproduce import CALIBRATED
-    assert estimate("quick", filters=["fmf"]) == estimate("quick", filters=["fmf"], calibrated=CALIBRATED)
-    from genfilter.experiment.reproduce import plan
-
-    specs = plan("quick", filters=["fmf"])[1]
-    extra = sum(2.0 + 2 * _run_cost(s) for s in specs) / 3600     # overhead + (3 - 1) x the estimate, per run
-    assert fixed["core_hours"] - plain["core_hours"] == pytest.approx(extra)
-    with pytest.raises(ValueError, match="no finished run records"):
-        calibration(tmp_path / "empty")
-
-
 def test_the_first_trial_is_the_defaults_as_a_run_resolves_them():
     """A study's first trial must be what an untuned run uses at the study's size and level: at
     N = 10^4 the size rule doubles OTF's widths (written: 64), and at level 16 OTF's online rate is

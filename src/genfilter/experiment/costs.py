@@ -9,7 +9,7 @@ configurations). The rest of a run (building, forecasts, metrics) is fitted per 
 filters, per reference method. The laws describe runs at today's defaults: a run with other
 spin-up or online iterations (a budget level, a preset, an override) is scaled by its iterations
 over the defaults'. The reference's cost is not in the records and stays a written constant
-(:data:`genfilter.experiment.reproduce.REFERENCE_SECONDS`).
+(:data:`REFERENCE_SECONDS`).
 
 The shipped calibration (``costs.json``) is remade from the committed stores by
 ``python -m genfilter.experiment.costs --out src/genfilter/experiment/costs.json
@@ -29,11 +29,14 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 __all__ = ["CostModel", "Point", "find_stores", "points", "fit", "fit_law", "default_model", "estimate",
-           "check", "DEFAULT_PATH"]
+           "check", "DEFAULT_PATH", "REFERENCE_SECONDS"]
 
 DEFAULT_PATH = Path(__file__).with_name("costs.json")
 TERMS = ("N", "n+m")
 MIN_SPREAD = math.log(1.5)        # a term needs its values to span at least 1.5x to be fitted
+# the reference posterior's seconds on this project's 2-core CPU: per block-step of 10^5 particles
+# (block-wise SIR, quadratic model) and per step of 10^6 particles (SIR, Lorenz-63)
+REFERENCE_SECONDS = {"block-sir": 0.17, "sir": 0.8}
 
 
 @dataclasses.dataclass
@@ -279,11 +282,11 @@ def default_model() -> CostModel:
 def estimate(profile: str, model: CostModel | None = None, *, workers: int = 2, **kw) -> dict[str, Any]:
     """Run count and core-hours of a profile's sweeps under ``model`` (default :func:`default_model`).
 
-    Returns the shape of :func:`genfilter.experiment.reproduce.estimate`: ``{"profile", "runs",
+    Returns ``{"profile", "runs",
     "sweeps": {name: {"runs", "core_hours"}}, "core_hours", "hours_on_2_cores", ...}``; ``kw`` go to
     :func:`~genfilter.experiment.reproduce.plan` (seeds, filters, device).
     """
-    from .reproduce import REFERENCE_SECONDS, plan
+    from .reproduce import plan
 
     model = model or default_model()
     sweeps, specs = plan(profile, **kw)

@@ -17,7 +17,7 @@ import platform
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -27,28 +27,12 @@ from .driver import run_specs
 from .store import ResultStore
 from .sweep import PAPER_SWEEPS, Sweep, load_sweep
 
-__all__ = ["plan", "reproduce", "estimate", "calibration", "COSTS", "sweep_plot"]
+__all__ = ["plan", "reproduce", "sweep_plot"]
 
 # Density figures: (sweep, N) whose seed-0 runs keep their ensembles, per profile
 DENSITY = {"paper": {"particles": [10_000], "l63-particles": [100, 1000]},
            "quick": {"particles": [1000], "l63-particles": [100, 1000]}}
 
-# Measured cost per run on this project's 2-core CPU, one PyTorch thread (genfilter bench, quadratic
-# n = 10, default budgets): spin-up seconds and online seconds per step at N = 10^3 and 10^4.
-COSTS = {
-    "enkf": ((0.0, 0.0005), (0.0, 0.0045)), "sir": ((0.0, 0.0004), (0.0, 0.0032)),
-    "otf": ((6.1, 0.42), (7.2, 0.48)), "krf": ((62.0, 2.21), (55.2, 3.14)),
-    "fmf": ((7.1, 0.24), (6.8, 0.25)), "sif-ode": ((6.0, 0.26), (5.0, 0.25)),
-    "sif-sde": ((11.6, 0.40), (5.2, 0.29)), "sbf": ((12.5, 0.80), (21.1, 1.67)),
-}
-# calibration() of the quick profile's 104 distinct runs, from a fresh clone on the idle 2-core machine
-# (2026-12-16, 28.9 min wall with 2 workers): the bench figures above underestimate whole runs (short
-# spin-ups and Lorenz-63 runs cost more per step than the benchmark's), so estimate() applies this
-# unless given its own.
-CALIBRATED = {"overhead": 0.66, "factors": {"krf": 1.57, "sif-sde": 1.2, "fmf": 2.19, "otf": 3.36,
-                                            "sif-ode": 2.5, "sbf": 3.36}, "runs": 104}
-DIM_EXPONENT = 0.5          # assumed growth of a learned filter's cost with n (networks are width-bound)
-REFERENCE_SECONDS = {"block-sir": 0.17, "sir": 0.8}   # per block-step of 10^5 / per step of 10^6 particles
 
 
 def plan(profile: str, *, seeds: int | Sequence[int] | None = None, filters: list[str] | None = None,
@@ -63,73 +47,6 @@ def plan(profile: str, *, seeds: int | Sequence[int] | None = None, filters: lis
                 spec = dataclasses.replace(spec, save_particles=True)
             specs.append(spec)
     return sweeps, specs
-
-
-def _run_cost(spec) -> float:
-    (s3, o3), (s4, o4) = COSTS.get(spec.filter, ((10.0, 0.5), (10.0, 0.5)))
-    logn = (math.log10(spec.n_particles) - 3.0)
-    def interp(a, b):
-        if a <= 0 or b <= 0:
-            return max(a, b) * 10 ** logn
-        return a * (b / a) ** logn
-    spin, online = interp(s3, s4), interp(o3, o4)
-    if "spinup_iters" in spec.filter_params:     # a profile's shorter spin-up
-        from .. import filters
-
-        default = filters.get_class(spec.filter).Params().spinup_iters
-        spin *= spec.filter_params["spinup_iters"] / max(default, 1)
-    n = spec.model_params.get("dim", 3 if spec.model.startswith("lorenz") else 10)
-    scale = (n / 10) ** DIM_EXPONENT if spec.filter not in ("enkf", "sir") else n / 10
-    steps = spec.n_steps or 20
-    if spec.budget is not None:          # online iterations grow with the level (default ~ level 4)
-        online *= max(spec.budget, 0.25) / 4
-    return scale * (spin + (steps - 1) * online)
-
-
-def calibration(folder: str | os.PathLike) -> dict[str, Any]:
-    """Correct :data:`COSTS` with the runs stored in ``folder`` (on the machine that made them): a per-run
-    overhead (the median wall time of the EnKF/SIR runs, whose own cost is ~0) and per filter the
-    median of (wall - overhead) / estimate. Returns {"overhead": s, "factors": {filter: f}, "runs": k}."""
-    from .spec import RunSpec
-
-    store = ResultStore(Path(folder))
-    recs = [r for r in store.records() if r.get("status") == "ok" and r.get("wall_seconds") and r.get("spec")]
-    if not recs:
-        raise ValueError(f"no finished run records in {folder} to calibrate the cost model on")
-    cheap = [r["wall_seconds"] for r in recs if r["spec"]["filter"] in ("enkf", "sir")]
-    overhead = float(np.median(cheap)) if cheap else 0.0
-    ratios: dict[str, list[float]] = {}
-    for r in recs:
-        spec = RunSpec(**r["spec"])
-        est = _run_cost(spec)
-        if spec.filter not in ("enkf", "sir") and est > 0:
-            ratios.setdefault(spec.filter, []).append(max(r["wall_seconds"] - overhead, 0.0) / est)
-    return {"overhead": overhead, "factors": {f: float(np.median(v)) for f, v in ratios.items()}, "runs": len(recs)}
-
-
-def estimate(profile: str, workers: int = 2, *, calibrated: dict | None = None, **kw) -> dict[str, Any]:
-    """Run count and a cost estimate (hours on 2 cores and on ``workers`` workers) from :data:`COSTS`,
-    corrected by ``calibrated`` (:func:`calibration`; default the shipped :data:`CALIBRATED`)."""
-    sweeps, specs = plan(profile, **kw)
-    calibrated = CALIBRATED if calibrated is None else calibrated
-    factors = (calibrated or {}).get("factors", {})
-    overhead = (calibrated or {}).get("overhead", 0.0)
-    per_sweep = {}
-    for sw in sweeps:
-        mine = [s for s in specs if s.tag.startswith(sw.name + ":")]
-        run_s = sum(overhead + factors.get(s.filter, 1.0) * _run_cost(s) for s in mine)
-        groups = {(s.seed, s.n_steps, s.n_particles if sw.axis != "n_particles" else 0,
-                   tuple(sorted(s.model_params.items()))) for s in mine}
-        if sw.model.startswith("lorenz"):
-            size = (sw.reference_size or 1_000_000) / 1e6
-            ref_s = len({(s.seed,) for s in mine}) * (sw.n_steps or 50) * REFERENCE_SECONDS["sir"] * size
-        else:
-            blocks = [s.model_params.get("dim", 10) // 2 for s in mine]
-            ref_s = len(groups) * (sw.n_steps or 20) * REFERENCE_SECONDS["block-sir"] * float(np.mean(blocks))
-        per_sweep[sw.name] = {"runs": len(mine), "core_hours": (run_s + ref_s) / 3600}
-    total = sum(v["core_hours"] for v in per_sweep.values())
-    return {"profile": profile, "runs": len(specs), "sweeps": per_sweep, "core_hours": total,
-            "hours_on_2_cores": total / 2, f"hours_on_{workers}_workers": total / workers}
 
 
 def _x_value(sw: Sweep, rec: dict):
