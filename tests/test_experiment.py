@@ -2,7 +2,9 @@
 reproduction of §IV on a tiny profile."""
 from __future__ import annotations
 
+import json
 import math
+import shutil
 
 import pytest
 
@@ -154,6 +156,24 @@ def test_reproduce_makes_every_figure_table_and_results_md_and_resumes(tmp_path,
 
     est = costs.estimate("tiny")
     assert est["runs"] == n_runs and est["core_hours"] > 0
+    # the same runs stored one sweep per folder (as `genfilter sweep NAME --out DIR/NAME` writes them)
+    # report alike with --report-only --from DIR; catches a report that reads only DIR/runs
+    split = tmp_path / "split"
+    for f in (out / "runs").glob("*.json"):
+        tag = json.loads(f.read_text()).get("tag", "")
+        dest = split / tag.split(":")[0] / "runs"
+        dest.mkdir(parents=True, exist_ok=True)
+        shutil.copy(f, dest / f.name)
+    for f in (out / "runs").glob("*.particles.npz"):
+        key = f.name.split(".")[0]
+        shutil.copy(f, next(split.glob(f"*/runs/{key}.json")).parent / f.name)
+    from genfilter.cli import main
+
+    assert main(["reproduce", "--profile", "tiny", "--report-only", "--from", str(split), "--out",
+                 str(tmp_path / "report")]) == 0
+    report = (tmp_path / "report" / "RESULTS.md").read_text()
+    assert "Partial report" not in report and f"{n_runs} runs ({n_runs} ok" in report
+    assert report.split("## Claims")[1] == text.split("## Claims")[1]
 
 
 def test_cli_sweep_and_reproduce_dry_run(tmp_path, capsys):
@@ -173,23 +193,45 @@ def test_cli_sweep_and_reproduce_dry_run(tmp_path, capsys):
     assert "profile quick:" in text and "profile paper: 3200 runs" in text
 
 
-def test_mode_weight_claim_judges_the_two_lowest_mode_weight_errors():
+def test_mode_weight_claim_judges_otf_and_krf_against_every_other_generative_filter():
     """The Lorenz-63 claim "OTF and KRF resolve both modes most consistently" is judged on the
-    mode-weight error at the smallest N: both among the two lowest -> supported, one -> partly. It
-    would catch the ranking reversed (largest first), the claim judged on aa-SW2, or a claim made
-    from records that have no mode-weight error."""
+    mode-weight error at the smallest N, beyond two standard errors of each difference. It would
+    catch the ranking reversed (largest first), the claim judged on aa-SW2, a verdict drawn from
+    differences inside the noise, or a claim made from records that have no mode-weight error."""
     from genfilter.experiment.reproduce import check_claims
 
-    def rows(weights):
+    def rows(weights, sem=0.005):
         return {"l63-particles": [{"filter": f, "n_particles": 100, "seeds": 5, "error": 3.0, "error_sem": 0.1,
-                                   "switching": math.nan, **({"mode_weight_error": w} if w is not None else {})}
+                                   "switching": math.nan,
+                                   **({"mode_weight_error": w, "mode_weight_error_sem": sem} if w is not None else {})}
                                   for f, w in weights.items()]}
 
-    def verdict(weights):
-        hits = [c for c in check_claims(rows(weights)) if "resolve both modes" in c[0]]
+    def verdict(weights, **kw):
+        hits = [c for c in check_claims(rows(weights, **kw)) if "resolve both modes" in c[0]]
         return hits[0][1] if hits else None
 
-    assert verdict({"otf": 0.03, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "partly"
     assert verdict({"otf": 0.03, "krf": 0.02, "fmf": 0.08, "sif-ode": 0.06}) == "supported"
-    assert verdict({"otf": 0.20, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "not supported"
+    assert verdict({"otf": 0.03, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "contradicted"
+    assert verdict({"otf": 0.20, "krf": 0.15, "fmf": 0.08, "sif-ode": 0.06}) == "contradicted"
+    # the same means, but each difference inside two standard errors
+    assert verdict({"otf": 0.03, "krf": 0.02, "fmf": 0.08, "sif-ode": 0.06}, sem=0.05) == "not resolved at 5 seeds"
     assert verdict({"otf": None, "krf": None, "fmf": None}) is None
+
+
+def test_claims_count_only_differences_beyond_two_standard_errors():
+    """The budget claim on OTF: its level-0 / top-level ratio must clear 1.6 by two standard errors
+    of the ratio to be supported, and fall short of it by as much to be contradicted; a single seed
+    (no standard error) never decides. Catches a verdict read off the means alone: the paper-size
+    budget store has OTF at 0.425 ± 0.046 -> 0.307 ± 0.035, 1.38x, which the means alone call
+    'not 2x'."""
+    from genfilter.experiment.reproduce import check_claims
+
+    def verdict(e0, s0, e16, s16, seeds=5):
+        rows = [{"filter": "otf", "budget": 0, "seeds": seeds, "error": e0, "error_sem": s0},
+                {"filter": "otf", "budget": 16, "seeds": seeds, "error": e16, "error_sem": s16}]
+        return [c for c in check_claims({"budget": rows}) if c[0].startswith("OTF's error")][0][1]
+
+    assert verdict(0.425, 0.046, 0.307, 0.035) == "not resolved at 5 seeds"
+    assert verdict(0.60, 0.005, 0.30, 0.005) == "supported"
+    assert verdict(0.40, 0.005, 0.35, 0.005) == "contradicted"
+    assert verdict(0.60, None, 0.30, None, seeds=1) == "not resolved at 1 seed"

@@ -50,10 +50,14 @@ def cmd_reproduce(args) -> int:
     if args.dry_run:
         return _dry_run(args, seeds, filters)
     out = Path(args.out or f"results/reproduce-{args.profile}")
-    if args.report_only and not any((out / "runs").glob("*.json")):
-        raise UsageError(f"reproduce --report-only: no stored runs in {str(out / 'runs')!r} "
-                         f"({'empty' if (out / 'runs').is_dir() else 'no such folder'}); run reproduce first, "
-                         "or give the --out of an earlier one")
+    if args.stored and not args.report_only:
+        raise UsageError("reproduce --from goes with --report-only (a run writes its records to --out)")
+    src = Path(args.stored) if args.stored else out
+    if args.report_only and not any(src.glob("runs/*.json")) and not any(src.glob("*/runs/*.json")):
+        raise UsageError(f"reproduce --report-only: no stored runs in {str(src / 'runs')!r} "
+                         f"({'empty' if (src / 'runs').is_dir() else 'no such folder'}) or in its sweeps' folders "
+                         f"({str(src / 'NAME' / 'runs')!r}); run reproduce first, or give the --out (or --from) "
+                         "of an earlier one")
     out = _prepare_out(out)
     set_threads(args.threads)
     _, specs = plan(args.profile, seeds=seeds, filters=filters, device=args.device)
@@ -61,7 +65,8 @@ def cmd_reproduce(args) -> int:
     with progress_bar() as prog:
         path = reproduce(args.profile, out, workers=args.workers, threads=args.threads, executor=args.executor,
                          scheduler=args.scheduler, seeds=seeds, filters=filters, device=args.device,
-                         progress=DriverProgress(prog), report_only=args.report_only)
+                         progress=DriverProgress(prog), report_only=args.report_only,
+                         stored=args.stored)
     warn(f"wrote {path} (figures in {out / 'figures'}, tables in {out / 'tables'})")
     return 0
 
@@ -158,6 +163,9 @@ def add_reproduce(sub) -> None:
     p.add_argument("--check", action="store_true",
                    help="with --dry-run: the cost model's error on each stored store's total, that store left out of the fit")
     p.add_argument("--report-only", action="store_true", help="run nothing: write the report of the runs stored so far")
+    p.add_argument("--from", dest="stored", metavar="DIR",
+                   help="with --report-only: read the stored runs from DIR and its sweeps' folders DIR/NAME "
+                        "(default --out)")
     _sweep_options(p, seeds="each sweep's count in the profile", filters="filters", workers=2,
                    out="results/reproduce-PROFILE")
     _executor(p)
