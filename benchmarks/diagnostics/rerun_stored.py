@@ -2,7 +2,9 @@
 
 A record's key is the hash of its settings, so a stored run that today's code would redo under the
 same key is a check that nothing changed behind the keys: the same seed, settings and thread count
-should give the same error (to float noise), or say by how much a change moved it.
+give the same figures bit for bit on the same CPU, or say by how much a change moved them. On another
+CPU (other vector extensions, hence other rounding in PyTorch's and NumPy's kernels) a chaotic model
+can amplify the rounding: the record's environment names the CPU it was made on.
 
     python benchmarks/diagnostics/rerun_stored.py benchmarks/stores/l63-defaults-paper --seeds 0
     python benchmarks/diagnostics/rerun_stored.py benchmarks/stores/lg-default --filters krf,fmf --seeds 0,1
@@ -15,7 +17,7 @@ import math
 import sys
 import time
 
-from genfilter.experiment.spec import RunSpec, execute
+from genfilter.experiment.spec import RunSpec, environment, execute
 from genfilter.experiment.store import ResultStore
 
 FIGURES = ("error", "rmse")
@@ -56,8 +58,10 @@ def main(argv=None) -> int:
     if not recs:
         print(f"no stored runs in {args.store} match", file=sys.stderr)
         return 2
-    print("| filter | N | seed | stored error | rerun error | stored rmse | rerun rmse | rerun s | same |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    here = environment("cpu", 1)["torch_cpu_capability"]
+    print(f"this CPU: {environment('cpu', 1)['cpu']} ({here}); 'made on' is the stored record's (– where not recorded)")
+    print("| filter | N | seed | stored error | rerun error | stored rmse | rerun rmse | rerun s | same | made on |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     changed = 0
     for rec in recs:
         spec = RunSpec(**rec["spec"])
@@ -66,7 +70,7 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - t0
         if new.get("status") != "ok":
             print(f"| {spec.filter} | {spec.n_particles} | {spec.seed} | – | failed: {new.get('reason', '')[:60]} "
-                  f"| | | {wall:.0f} | no |")
+                  f"| | | {wall:.0f} | no | |")
             changed += 1
             continue
         same = all(abs(_summary_value(new, k) - _summary_value(rec, k)) <= args.tolerance * abs(_summary_value(rec, k))
@@ -74,7 +78,8 @@ def main(argv=None) -> int:
         changed += not same
         print(f"| {spec.filter} | {spec.n_particles} | {spec.seed} | {_summary_value(rec, 'error'):.4f} | "
               f"{_summary_value(new, 'error'):.4f} | {_summary_value(rec, 'rmse'):.4f} | "
-              f"{_summary_value(new, 'rmse'):.4f} | {wall:.0f} | {'yes' if same else 'no'} |", flush=True)
+              f"{_summary_value(new, 'rmse'):.4f} | {wall:.0f} | {'yes' if same else 'no'} | "
+              f"{(rec.get('environment') or {}).get('torch_cpu_capability', '–')} |", flush=True)
     print(f"\n{len(recs) - changed} of {len(recs)} reruns match the stored figures within {args.tolerance:g}")
     return 0 if changed == 0 else 1
 
