@@ -83,3 +83,51 @@ def test_the_shipped_calibration_covers_every_learned_filter():
         assert {"spinup", "online"} <= set(model.laws[name])
     est = costs.estimate("quick", filters=["fmf", "enkf"])
     assert est["runs"] > 0 and est["core_hours"] > 0
+
+
+def _split_store(folder, levels, N_values, seed=0, steps=4):
+    """FMF records whose steps time their training: a gradient step costs ``STEP`` s per unit of
+    network work (width² x depth x batch), and the rest of each analysis ``REST_PER`` s per unit of
+    network size times N^0.5, so a budget level changes only the first part."""
+    store = ResultStore(folder)
+    for N in N_values:
+        for level in levels:
+            spec = RunSpec(model="quadratic", filter="fmf", n_particles=N, n_steps=steps, seed=seed,
+                           model_params={"dim": 4}, filter_params={"online_iters": 8 * level})
+            cfg = spec.config()
+            p = cfg["params"]
+            net = p["width"] ** 2 * p["depth"]
+            work_spin = net * p["batch_size"]
+            work_online = net * (p["online_batch_size"] or p["batch_size"])
+            rest = REST_PER * net * N ** 0.5
+            train = [p["spinup_iters"] * STEP * work_spin] + [p["online_iters"] * STEP * work_online] * (steps - 1)
+            sec = [t + rest for t in train]
+            info = {"steps": [{"train_seconds": t, "transport_seconds": rest} for t in train]}
+            store.write({"status": "ok", "hash": spec.key(), "spec": dataclasses.asdict(spec), "config": cfg,
+                         "filter": "fmf", "seconds": sec, "wall_seconds": sum(sec) + 0.5, "summary": {},
+                         "info": info})
+    return folder
+
+
+STEP, REST_PER = 2e-9, 1e-7
+
+
+def test_split_laws_price_the_iterations_apart_from_the_transport(tmp_path):
+    """Records that time their training apart: fitted at budget levels 1 and 4, the model prices
+    level 0 (no online iterations) at the transport alone and level 16 at 16x the iterations, and a
+    smaller network by its work. Catches online seconds scaled as a whole by the iterations (level 0
+    would then cost nothing online), or the network's size left out (a preset's width ignored)."""
+    pts = costs.points([_split_store(tmp_path / "a", [1, 4], [1000, 4000])])
+    model = costs.fit(pts)
+    assert {"spin_iter", "spin_rest", "iter", "step_rest"} <= set(model.laws["fmf"])
+    for level, width in ((0, None), (16, None), (4, 32)):
+        fp = {"online_iters": 8 * level, **({"width": width} if width else {})}
+        spec = RunSpec(model="quadratic", filter="fmf", n_particles=2000, n_steps=4, model_params={"dim": 4},
+                       filter_params=fp)
+        p = spec.config()["params"]
+        net = p["width"] ** 2 * p["depth"]
+        online = p["online_iters"] * STEP * net * (p["online_batch_size"] or p["batch_size"]) + REST_PER * net * 2000 ** 0.5
+        spin = p["spinup_iters"] * STEP * net * p["batch_size"] + REST_PER * net * 2000 ** 0.5
+        point = costs.spec_point(spec)
+        rest = 4 * costs._law(model.rest["*"], point.x())
+        assert model.seconds(point) == pytest.approx(spin + 3 * online + rest, rel=1e-6), (level, width)

@@ -6,14 +6,20 @@ online seconds per step are each fitted as a power law, ``log s = a + b log N + 
 (n the state, m the observation dimension), by least squares over the records' distinct
 configurations; a term is dropped where the records cannot identify it (too little spread, too few
 configurations). The rest of a run (building, forecasts, metrics) is fitted per step, pooled over
-filters, per reference method. The laws describe runs at today's defaults: a run with other
-spin-up or online iterations (a budget level, a preset, an override) is scaled by its iterations
-over the defaults'. The reference's cost is not in the records and stays a written constant
-(:data:`REFERENCE_SECONDS`).
+filters, per reference method. The reference's cost is not in the records and stays a written
+constant (:data:`REFERENCE_SECONDS`).
+
+Where the records' steps time their training apart from the rest of the analysis (the sweeps'
+records do; the long benchmark runs keep no step info), each analysis is split: its iterations
+times the seconds of one gradient step, plus the rest (the transport), which a run at budget level
+0 still pays. A gradient step is fitted per unit of network work (width² x depth x the rows of a
+batch), the rest per unit of network size, so that a preset's smaller network or a budget level's
+iterations change the estimate as they change the run. Without that split (older records), the
+laws describe whole analyses at today's defaults, scaled by a run's iterations over the defaults'.
 
 The shipped calibration (``costs.json``) is remade from the committed stores by
 ``python -m genfilter.experiment.costs --out src/genfilter/experiment/costs.json
-benchmarks/stores benchmarks/standard`` (any store folders will do).
+benchmarks/stores benchmarks/standard benchmarks/paper`` (any store folders will do).
 """
 from __future__ import annotations
 
@@ -33,6 +39,11 @@ __all__ = ["CostModel", "Point", "find_stores", "points", "fit", "fit_law", "def
 
 DEFAULT_PATH = Path(__file__).with_name("costs.json")
 TERMS = ("N", "n+m")
+# The split laws (for records whose steps time their training apart): a gradient step's seconds per
+# unit of network work (``spin_iter``, ``iter``: width² x depth x the rows of a batch) and the rest of an
+# analysis (the transport: ``spin_rest``, ``step_rest``) per unit of network size (width² x depth), each
+# a power law in N and n + m. The work is a fixed normalisation, not a fitted term: the stores mostly
+# hold one network per filter, and an exponent fitted on them extrapolates wildly to a preset's.
 MIN_SPREAD = math.log(1.5)        # a term needs its values to span at least 1.5x to be fitted
 # the reference posterior's seconds on this project's 2-core CPU: per block-step of 10^5 particles
 # (block-wise SIR, quadratic model) and per step of 10^6 particles (SIR, Lorenz-63)
@@ -57,6 +68,17 @@ class Point:
     online: float = math.nan
     rest: float = math.nan
     wall: float = math.nan
+    # the configuration's iterations and sizes (None where the filter has none) and, where the record's
+    # steps time their training, the seconds split into training and the rest of each analysis
+    spin_iters: float | None = None
+    online_iters: float | None = None
+    width: float | None = None
+    depth: float | None = None
+    spin_batch: float | None = None
+    batch: float | None = None
+    ode_steps: float | None = None
+    spin_train: float = math.nan
+    online_train: float = math.nan
 
     @property
     def kind(self) -> str:
@@ -65,6 +87,24 @@ class Point:
 
     def x(self) -> dict[str, float]:
         return {"N": math.log(self.N), "n+m": math.log(self.n + self.m)}
+
+    @property
+    def net(self) -> float:
+        """Network size: width² x depth (1 where the filter has no network)."""
+        return (self.width or 1.0) ** 2 * (self.depth or 1.0)
+
+    def work(self, online: bool) -> float:
+        """Network work of one gradient step: size x the rows of a batch (an SBF trajectory is one
+        row per time step)."""
+        rows = (self.batch if online else self.spin_batch) or 1.0
+        if self.filter == "sbf":
+            rows *= self.ode_steps or 1.0
+        return self.net * rows
+
+    @property
+    def split(self) -> bool:
+        """Whether the record timed its training apart from the rest of each analysis."""
+        return math.isfinite(self.spin_train) and math.isfinite(self.online_train)
 
 
 _DIMS: dict[str, tuple[int, int]] = {}
@@ -107,6 +147,16 @@ def _scales(params: dict, model: str, model_params: dict, flt: str, N: int, step
     return out[0], out[1]
 
 
+def _sizes(params: dict) -> dict[str, float | None]:
+    """Iterations and sizes a run's configuration gives (the online batch falls back to the spin-up's)."""
+    def num(name):
+        v = params.get(name)
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    return {"spin_iters": num("spinup_iters"), "online_iters": num("online_iters"), "width": num("width"),
+            "depth": num("depth"), "spin_batch": num("batch_size"),
+            "batch": num("online_batch_size") or num("batch_size"), "ode_steps": num("steps")}
+
+
 def spec_point(spec, store: str = "") -> Point:
     """The cost model's view of a run not yet made (its iterations from ``spec.config()``)."""
     config = spec.config()
@@ -115,7 +165,19 @@ def spec_point(spec, store: str = "") -> Point:
     steps = int(spec.n_steps or config.get("n_steps") or 0)
     return Point(store, spec.filter, n, m, spec.n_particles, steps,
                  *_scales(params, spec.model, spec.model_params, spec.filter, spec.n_particles, spec.n_steps),
-                 str(params.get("field") or ""), _reference(config))
+                 str(params.get("field") or ""), _reference(config), **_sizes(params))
+
+
+def _train_seconds(rec: dict, n_sec: int) -> tuple[float, float]:
+    """Spin-up training seconds and mean online training seconds per step from the record's step
+    info (nan where the steps do not time their training; 0 for a filter that trains nothing)."""
+    steps = (rec.get("info") or {}).get("steps") or []
+    if len(steps) != n_sec or not steps:
+        return math.nan, math.nan
+    train = [s.get("train_seconds") if isinstance(s, dict) else None for s in steps]
+    if any(t is None for t in train):
+        return (0.0, 0.0) if rec.get("filter") in BASELINES else (math.nan, math.nan)
+    return float(train[0]), (float(np.mean(train[1:])) if len(train) > 1 else math.nan)
 
 
 def _reference(config: dict) -> str:
@@ -136,10 +198,12 @@ def record_point(rec: dict, store: str = "") -> Point | None:
     params = config.get("params") or {}
     online = float(np.nanmean(sec[1:])) if len(sec) > 1 and np.isfinite(sec[1:]).any() else math.nan
     N, model_params = int(spec["n_particles"]), spec.get("model_params") or {}
+    spin_train, online_train = _train_seconds(rec, len(sec))
     return Point(store, spec["filter"], n, m, N, len(sec),
                  *_scales(params, spec["model"], model_params, spec["filter"], N, spec.get("n_steps")),
                  str(params.get("field") or ""), _reference(config), spinup=float(sec[0]), online=online,
-                 rest=max(float(rec["wall_seconds"]) - float(np.nansum(sec)), 1e-4), wall=float(rec["wall_seconds"]))
+                 rest=max(float(rec["wall_seconds"]) - float(np.nansum(sec)), 1e-4), wall=float(rec["wall_seconds"]),
+                 **_sizes(params), spin_train=spin_train, online_train=online_train)
 
 
 def find_stores(folder: str | os.PathLike) -> list[Path]:
@@ -207,7 +271,8 @@ def _grouped(pts: list[Point], value) -> tuple[list[dict], list[float]]:
         v = value(p)
         if v is None or not np.isfinite(v) or v <= 0:
             continue
-        key = (p.store, p.kind, p.n, p.m, p.N, p.steps, p.spin_scale, p.online_scale, p.reference)
+        key = (p.store, p.kind, p.n, p.m, p.N, p.steps, p.spin_scale, p.online_scale, p.reference, p.spin_iters,
+               p.online_iters, p.width, p.depth, p.spin_batch, p.batch, p.ode_steps)
         groups.setdefault(key, []).append(math.log(v))
         feats[key] = p.x()
     return [feats[k] for k in groups], [math.exp(float(np.mean(v))) for v in groups.values()]
@@ -231,12 +296,26 @@ class CostModel:
     made: str = ""
 
     def seconds(self, p: Point) -> float:
-        """Predicted wall seconds of the run ``p`` (without its share of the reference)."""
+        """Predicted wall seconds of the run ``p`` (without its share of the reference).
+
+        Where the laws split the analysis, it is the iterations times a gradient step plus the
+        rest (a run at budget level 0 still transports its particles); otherwise the whole
+        analysis scaled by the iterations over the defaults'."""
         pool = "*" if p.filter in LEARNED else "*other"
         laws = self.laws.get(p.kind) or self.laws.get(p.filter) or self.laws.get(pool) or {}
         x = p.x()
-        spin = _law(laws["spinup"], x) * p.spin_scale if "spinup" in laws else 0.0
-        online = _law(laws["online"], x) * p.online_scale if "online" in laws else 0.0
+        if "spin_rest" in laws:
+            spin = p.net * _law(laws["spin_rest"], x)
+            if "spin_iter" in laws:
+                spin += (p.spin_iters or 0.0) * p.work(False) * _law(laws["spin_iter"], x)
+        else:
+            spin = _law(laws["spinup"], x) * p.spin_scale if "spinup" in laws else 0.0
+        if "step_rest" in laws:
+            online = p.net * _law(laws["step_rest"], x)
+            if "iter" in laws:
+                online += (p.online_iters or 0.0) * p.work(True) * _law(laws["iter"], x)
+        else:
+            online = _law(laws["online"], x) * p.online_scale if "online" in laws else 0.0
         rest = self.rest.get(p.reference) or self.rest["*"]
         return spin + max(p.steps - 1, 0) * online + p.steps * _law(rest, x)
 
@@ -249,7 +328,15 @@ class CostModel:
 
 
 PER_UNIT = {"spinup": lambda p: p.spinup / p.spin_scale, "online": lambda p: p.online / p.online_scale}
+# the split laws, each on the points whose records time their training (per gradient step: those that take some)
+SPLIT = {"spin_iter": lambda p: (p.spin_train / p.spin_iters / p.work(False)
+                                 if p.split and p.spin_iters and p.spin_train > 0 else None),
+         "spin_rest": lambda p: (p.spinup - p.spin_train) / p.net if p.split else None,
+         "iter": lambda p: (p.online_train / p.online_iters / p.work(True)
+                            if p.split and p.online_iters and p.online_train > 0 else None),
+         "step_rest": lambda p: (p.online - p.online_train) / p.net if p.split else None}
 LEARNED = ("otf", "krf", "fmf", "sif-ode", "sif-sde", "sbf")
+BASELINES = ("enkf", "sir", "etkf", "letkf")
 
 
 def fit(pts: list[Point]) -> CostModel:
@@ -264,6 +351,7 @@ def fit(pts: list[Point]) -> CostModel:
             groups.setdefault((p.kind,), []).append(p)
     for (name,), mine in sorted(groups.items()):
         got = {k: law for k, f in PER_UNIT.items() if (law := _fit_or_none(mine, f)) is not None}
+        got.update({k: law for k, f in SPLIT.items() if (law := _fit_or_none(mine, f)) is not None})
         if got:
             laws[name] = got
     per_step = lambda p: p.rest / max(p.steps, 1)  # noqa: E731
