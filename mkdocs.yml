@@ -118,6 +118,7 @@ nav:
   - Benchmarks:
       - benchmarks.md
       - Quick reproduction of §IV: results/quick/RESULTS.md
+      - §IV at the paper's sizes (in progress): results/paper/RESULTS.md
   - Notes:
       - notes/index.md
       - The size rule: notes/size-rule.md
