@@ -235,3 +235,15 @@ def test_claims_count_only_differences_beyond_two_standard_errors():
     assert verdict(0.60, 0.005, 0.30, 0.005) == "supported"
     assert verdict(0.40, 0.005, 0.35, 0.005) == "contradicted"
     assert verdict(0.60, None, 0.30, None, seeds=1) == "not resolved at 1 seed"
+
+
+def test_a_sweep_on_its_own_keeps_the_ensembles_the_reports_density_figures_read():
+    """`genfilter sweep l63-particles` marks the same runs as `reproduce` to keep their ensembles (seed
+    0 at the density sizes), so a report made with --report-only from sweeps run one by one has its
+    density figures. Catches the marking done in `reproduce` only, or on every seed."""
+    sw = load_sweep("l63-particles", "quick", seeds=2)
+    marked = rep.density_marked(sw, sw.specs())
+    kept = sorted({(s.n_particles, s.seed) for s in marked if s.save_particles})
+    assert kept == [(n, 0) for n in rep.DENSITY["quick"]["l63-particles"]]
+    planned = {s.key(): s.save_particles for s in rep.plan("quick", seeds=2)[1] if s.tag.startswith("l63-particles:")}
+    assert planned == {s.key(): s.save_particles for s in marked}

@@ -14,13 +14,13 @@ def cmd_sweep(args) -> int:
     """``genfilter sweep``: a shipped sweep or a TOML file at a profile; table (Markdown, CSV) and figure."""
     from .console import warn
     from ..experiment.aggregate import aggregate, markdown_table, write_csv
-    from ..experiment.reproduce import _x_value, sweep_plot
+    from ..experiment.reproduce import _x_value, density_marked, sweep_plot
     from ..experiment.sweep import load_sweep
 
     filters = _filters(args.filters) if args.filters else None
     sw = load_sweep(args.name, args.profile, seeds=_chosen_seeds(args, None), filters=filters)
     out = _prepare_out(Path(args.out or f"results/sweeps/{sw.name}-{sw.profile}"))
-    specs = _with_preset(sw.specs(device=args.device), args.preset)
+    specs = density_marked(sw, _with_preset(sw.specs(device=args.device), args.preset))
     records = _run_driver(specs, out, args, keep=False)
     rows = aggregate(records, lambda r: _x_value(sw, r), x_name=sw.axis)
     write_csv(rows, out / "table.csv")

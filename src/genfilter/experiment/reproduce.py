@@ -27,7 +27,7 @@ from .driver import run_specs
 from .store import ResultStore
 from .sweep import PAPER_SWEEPS, Sweep, load_sweep
 
-__all__ = ["plan", "reproduce", "sweep_plot"]
+__all__ = ["plan", "density_marked", "reproduce", "sweep_plot"]
 
 # Density figures: (sweep, N) whose seed-0 runs keep their ensembles, per profile
 DENSITY = {"paper": {"particles": [10_000], "l63-particles": [100, 1000]},
@@ -39,14 +39,16 @@ def plan(profile: str, *, seeds: int | Sequence[int] | None = None, filters: lis
          device: str = "cpu") -> tuple[list[Sweep], list]:
     """The sweeps of ``profile`` and all their specs (density runs marked to keep their ensembles)."""
     sweeps = [load_sweep(name, profile, seeds=seeds, filters=filters and [f for f in filters]) for name in PAPER_SWEEPS]
-    density = DENSITY.get(profile) or DENSITY.get("quick", {})
-    specs = []
-    for sw in sweeps:
-        for spec in sw.specs(device=device):
-            if spec.seed == 0 and spec.n_particles in density.get(sw.name, []) and sw.axis == "n_particles":
-                spec = dataclasses.replace(spec, save_particles=True)
-            specs.append(spec)
-    return sweeps, specs
+    return sweeps, [spec for sw in sweeps for spec in density_marked(sw, sw.specs(device=device))]
+
+
+def density_marked(sw: Sweep, specs: Sequence) -> list:
+    """``specs`` with the density figures' runs (seed 0 at the :data:`DENSITY` sizes of ``sw``'s
+    profile) marked to keep their ensembles, so that ``genfilter sweep NAME`` stores what the report's
+    density figures read."""
+    density = (DENSITY.get(sw.profile) or DENSITY.get("quick", {})).get(sw.name, [])
+    return [dataclasses.replace(s, save_particles=True)
+            if s.seed == 0 and s.n_particles in density and sw.axis == "n_particles" else s for s in specs]
 
 
 def _x_value(sw: Sweep, rec: dict):
