@@ -58,8 +58,9 @@ def main(argv=None) -> int:
     if not recs:
         print(f"no stored runs in {args.store} match", file=sys.stderr)
         return 2
-    here = environment("cpu", 1)["torch_cpu_capability"]
-    print(f"this CPU: {environment('cpu', 1)['cpu']} ({here}); 'made on' is the stored record's (– where not recorded)")
+    env = environment("cpu", 1)
+    print(f"this CPU: {env['cpu']} ({env['torch_cpu_capability']}); 'made on' is the stored record's "
+          "(– where not recorded)")
     print("| filter | N | seed | stored error | rerun error | stored rmse | rerun rmse | rerun s | same | made on |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     changed = 0

@@ -303,21 +303,9 @@ class CostModel:
         analysis scaled by the iterations over the defaults'."""
         pool = "*" if p.filter in LEARNED else "*other"
         laws = self.laws.get(p.kind) or self.laws.get(p.filter) or self.laws.get(pool) or {}
-        x = p.x()
-        if "spin_rest" in laws:
-            spin = p.net * _law(laws["spin_rest"], x)
-            if "spin_iter" in laws:
-                spin += (p.spin_iters or 0.0) * p.work(False) * _law(laws["spin_iter"], x)
-        else:
-            spin = _law(laws["spinup"], x) * p.spin_scale if "spinup" in laws else 0.0
-        if "step_rest" in laws:
-            online = p.net * _law(laws["step_rest"], x)
-            if "iter" in laws:
-                online += (p.online_iters or 0.0) * p.work(True) * _law(laws["iter"], x)
-        else:
-            online = _law(laws["online"], x) * p.online_scale if "online" in laws else 0.0
+        spin, online = _analysis_seconds(laws, p, online=False), _analysis_seconds(laws, p, online=True)
         rest = self.rest.get(p.reference) or self.rest["*"]
-        return spin + max(p.steps - 1, 0) * online + p.steps * _law(rest, x)
+        return spin + max(p.steps - 1, 0) * online + p.steps * _law(rest, p.x())
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -325,6 +313,17 @@ class CostModel:
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "CostModel":
         return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls) if f.name in d})
+
+
+def _analysis_seconds(laws: dict, p: Point, *, online: bool) -> float:
+    """One analysis of ``p``: the spin-up (``online=False``) or an online step, from the split laws
+    where the kind has them (iterations x a gradient step + the rest), else the whole-analysis law."""
+    rest_key, iter_key, whole_key = ("step_rest", "iter", "online") if online else ("spin_rest", "spin_iter", "spinup")
+    x = p.x()
+    if rest_key not in laws:
+        return _law(laws[whole_key], x) * (p.online_scale if online else p.spin_scale) if whole_key in laws else 0.0
+    iters = (p.online_iters if online else p.spin_iters) or 0.0
+    return p.net * _law(laws[rest_key], x) + (iters * p.work(online) * _law(laws[iter_key], x) if iter_key in laws else 0.0)
 
 
 PER_UNIT = {"spinup": lambda p: p.spinup / p.spin_scale, "online": lambda p: p.online / p.online_scale}

@@ -8,6 +8,7 @@ stored beside it but not hashed: a CPU and a GPU run of one spec are the same ru
 """
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import time
@@ -165,35 +166,37 @@ class RunSpec:
                 n_steps, refmod.resolved_size(model, self.reference_size))
 
 
-def _cpu_model() -> str:
-    """The processor's name (Linux: /proc/cpuinfo), else what the platform says."""
+@functools.lru_cache(maxsize=1)
+def _cpu() -> dict[str, str]:
+    """The processor's name (Linux: /proc/cpuinfo, else what the platform says) and the vector
+    extensions PyTorch's and NumPy's kernels dispatch on; read once per process."""
+    import numpy as np
+    import torch
+
+    name = ""
     try:
         with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+            name = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    simd = getattr(getattr(np, "_core", None), "_multiarray_umath", None)
+    found = {k for k, v in getattr(simd, "__cpu_features__", {}).items() if v}
+    best = next((f for f in ("AVX512_SPR", "AVX512_ICL", "AVX512_SKX", "AVX512F", "AVX2", "SSE42") if f in found), "")
+    return {"cpu": name or platform.processor() or platform.machine(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "numpy_simd": best}
 
 
 def environment(device: str, threads: int | None) -> dict[str, Any]:
     """Stored, not hashed: where and with what a record was made. The CPU's vector extensions are
     kept because they change floating-point rounding (PyTorch's and NumPy's kernels dispatch on
     them), which a chaotic model amplifies: the same key can then give another figure on another CPU."""
-    import numpy as np
     import torch
 
     from .._version import __version__
 
-    simd = getattr(getattr(np, "_core", None), "_multiarray_umath", None)
-    found = {k for k, v in getattr(simd, "__cpu_features__", {}).items() if v}
-    best = next((f for f in ("AVX512_SPR", "AVX512_ICL", "AVX512_SKX", "AVX512F", "AVX2", "SSE42") if f in found), "")
     return {"version": __version__, "device": device, "threads": threads or torch.get_num_threads(),
             "torch": torch.__version__, "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
-            "python": platform.python_version(), "host": platform.node(), "cpu": _cpu_model(),
-            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "numpy_simd": best}
+            "python": platform.python_version(), "host": platform.node(), **_cpu()}
 
 
 def execute(spec: RunSpec, *, threads: int | None = None, keep: bool = False, reference: Any = True,
